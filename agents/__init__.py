@@ -1,0 +1,1 @@
+"""The TorchRL recovery controller (ppo-attn) and its baseline (ppo)."""

@@ -1,0 +1,42 @@
+"""mixedautonomy_env: PettingZoo environments for self-healing mixed-autonomy traffic over SUMO.
+
+Importing the package registers every scenario with PettingZoo as ``mixedautonomy/<id>-v0``::
+
+    import pettingzoo, mixedautonomy_env
+    env = pettingzoo.make("parallel", "mixedautonomy/grid_1-v0")
+    env = mixedautonomy_env.parallel_env("merge_0", horizon=200)
+
+This package never imports torch.
+"""
+
+from mixedautonomy_env.config import ConfigError, ScenarioConfig
+from mixedautonomy_env.env import MixedAutonomyEnv, env, parallel_env
+from mixedautonomy_env.scenarios import (
+    UnknownScenarioError,
+    load_scenario,
+    register_all,
+    registered_id,
+    scenario_ids,
+)
+
+__all__ = [
+    "ConfigError",
+    "MixedAutonomyEnv",
+    "ScenarioConfig",
+    "UnknownScenarioError",
+    "env",
+    "list_scenarios",
+    "load_scenario",
+    "parallel_env",
+    "registered_id",
+    "scenario_ids",
+]
+__version__ = "0.1.0"
+
+
+def list_scenarios() -> tuple[str, ...]:
+    """All scenario ids (seen variants of the paper's Table 1, then the unseen ones of Table 7)."""
+    return scenario_ids()
+
+
+register_all()

@@ -1,0 +1,351 @@
+"""The PettingZoo parallel environment over SUMO.
+
+Agents: ``cav_0 .. cav_{n-1}`` (fixed CAV slots) and ``tl_0 .. tl_{m-1}`` (traffic lights), all
+alive for the whole episode (``possible_agents == agents`` after reset). An empty CAV slot observes
+zeros (``present`` = 0) and its action is ignored.
+
+Actions: a CAV gives its acceleration in m/s^2, shape (1,); values outside
+[-max_decel, max_accel] are clipped to the bounds. A light gives 0 (keep) or 1 (switch through
+yellow). Agents left out of the action dict keep their nominal behaviour (SUMO car-following, the
+light's current state). Wrong shapes or dtypes, NaN/inf and unknown agents raise ``ValueError``
+or ``TypeError``.
+
+Every agent gets the shared team reward; episodes truncate at the scenario's horizon.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+from pettingzoo.utils import parallel_to_aec
+
+from mixedautonomy_env import observations as obs_mod
+from mixedautonomy_env.config import ScenarioConfig, build_config, config_to_dict, expand_dotted, merge_tables
+from mixedautonomy_env.demand import build_demand
+from mixedautonomy_env.lights import LightController, LightLayout
+from mixedautonomy_env.networks import build_network
+from mixedautonomy_env.rewards import OutflowWindow, team_reward
+from mixedautonomy_env.scenarios import load_scenario
+from mixedautonomy_env.simulation import NetworkInfo, Snapshot, StepRequest, open_simulation
+from mixedautonomy_env.slots import SlotTable
+
+logger = logging.getLogger(__name__)
+
+
+def state_size(cfg: ScenarioConfig) -> int:
+    """Length of ``state()`` for a scenario, from its config alone (Flow's layouts)."""
+    if cfg.family == "figure_eight":
+        return 2 * (cfg.demand.humans + cfg.demand.cavs)
+    if cfg.family == "merge":
+        return 5 * cfg.control.cav_slots
+    if cfg.family == "bottleneck":
+        wide, mid, narrow = cfg.network.lanes
+        per_edge = (wide, wide, wide, mid, narrow)
+        return 4 * sum(n * s for n, (_, s) in zip(per_edge, obs_mod.BOTTLENECK_SEGMENTS)) + 1
+    rows, cols = cfg.network.rows, cfg.network.cols
+    edges = 2 * rows * (cols + 1) + 2 * cols * (rows + 1)
+    return 3 * 4 * 2 * rows * cols + 2 * edges + 3 * rows * cols
+
+
+class MixedAutonomyEnv(ParallelEnv):
+    """A mixed-autonomy traffic scenario as a PettingZoo ``ParallelEnv``.
+
+    Create it with :func:`parallel_env` or ``pettingzoo.make("parallel", "mixedautonomy/<id>-v0")``.
+    ``overrides`` change the scenario config (validated, e.g. ``horizon=100`` or
+    ``demand={"inflow": 1500.0}``).
+    """
+
+    metadata = {"name": "mixedautonomy_v0", "render_modes": ["rgb_array"], "is_parallelizable": True,
+                "render_fps": 10}
+
+    def __init__(self, scenario: str | ScenarioConfig, render_mode: str | None = None, **overrides: Any):
+        cfg = _resolve_config(scenario, overrides)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config = cfg
+        self.render_mode = render_mode
+        self._network = build_network(cfg.network)
+        self._demand = build_demand(cfg, self._network)
+        spec = self._network.spec
+        self._n_cav, self._n_tl = cfg.control.cav_slots, len(spec.lights)
+        self.possible_agents = [f"cav_{i}" for i in range(self._n_cav)] + [f"tl_{i}" for i in range(self._n_tl)]
+        self.agents: list[str] = []
+        cav_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.CAV_FEATURES),), np.float32)
+        tl_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.LIGHT_FEATURES),), np.float32)
+        cav_act = gymnasium.spaces.Box(-cfg.control.max_decel, cfg.control.max_accel, (1,), np.float32)
+        tl_act = gymnasium.spaces.Discrete(2)
+        self.observation_spaces = {a: cav_obs if a.startswith("cav") else tl_obs for a in self.possible_agents}
+        self.action_spaces = {a: cav_act if a.startswith("cav") else tl_act for a in self.possible_agents}
+        self.state_space = gymnasium.spaces.Box(0.0, 1.0, (state_size(cfg),), np.float32)
+        self._sim = None
+        self._info: NetworkInfo | None = None
+        self._np_random: np.random.Generator | None = None
+        self._slots = SlotTable(self._n_cav)
+        self._outflow = OutflowWindow(cfg.reward.outflow_window, cfg.step_length)
+        main = spec.routes.get(spec.entries.get("main", ""), ())
+        lanes = {e["id"]: int(e["numLanes"]) for e in spec.edges}
+        self._entry_lanes = lanes[main[0]] if main else 1
+        self._snap: Snapshot | None = None
+        self._t = 0
+        self._lights: LightController | None = None
+        self._state_fn = None
+        self._renderer = None
+
+    # -- PettingZoo API ---------------------------------------------------------------------
+    def observation_space(self, agent: str) -> gymnasium.Space:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.Space:
+        return self.action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start a new episode; ``seed`` makes it reproducible (None continues the env's RNG)."""
+        if options:
+            warnings.warn(f"reset options are not used by this environment: {sorted(options)}", stacklevel=2)
+        if seed is not None or self._np_random is None:
+            self._np_random, _ = seeding.np_random(seed)
+        sumo_seed = int(self._np_random.integers(0, 2**31 - 1))
+        if self._sim is None:
+            self._sim = open_simulation()
+        self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes,
+                                     list(self._approaches()), self.config.sim_step)
+        if self._lights is None:
+            self._setup_static(self._info)
+        self._slots.reset()
+        self._outflow.reset()
+        first = StepRequest(light_states=self._lights.initial_states(), substeps=1)
+        snap = self._sim.step(first)
+        self._check_inserted(snap)
+        self._lights.observe(snap.light_state, self.config.sim_step, reset=True)
+        self._outflow.add(len(snap.arrived))
+        for _ in range(self.config.warmup_steps):
+            snap = self._advance(StepRequest(substeps=self.config.sims_per_step))
+        self._snap, self._t = snap, 0
+        self.agents = list(self.possible_agents)
+        slots = self._slots.update(snap.cav_ids)
+        return self._observe(snap, slots), {a: self._agent_info(a, slots, {}) for a in self.agents}
+
+    def step(self, actions: Mapping[str, Any]):
+        """Apply one action per agent (missing agents keep nominal behaviour); advance one env step."""
+        if not self.agents:
+            raise RuntimeError("step() called with no episode running; call reset() first")
+        accel, switch = self._parse_actions(actions)
+        req = StepRequest(accel=accel, light_states=self._lights.command(switch) if self._n_tl else {},
+                          substeps=self.config.sims_per_step)
+        snap = self._advance(req)
+        self._snap = snap
+        self._t += 1
+        slots = self._slots.update(snap.cav_ids)
+        reward, terms = self._reward(snap, slots)
+        truncated = self._t >= self.config.horizon
+        obs = self._observe(snap, slots)
+        rewards = dict.fromkeys(self.agents, reward)
+        terminations = dict.fromkeys(self.agents, False)
+        truncations = dict.fromkeys(self.agents, truncated)
+        infos = {a: self._agent_info(a, slots, terms) for a in self.agents}
+        if truncated:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """The family's centralized observation (Flow's layout), float32 in [0, 1]."""
+        if self._snap is None:
+            raise RuntimeError("state() needs a running episode; call reset() first")
+        family = self.config.family
+        if family == "merge":
+            return self._state_fn(self._snap, self._slots.slots)
+        if family == "grid":
+            return self._state_fn(self._sim.vehicles(), self._lights)
+        if family == "bottleneck":
+            return self._state_fn(self._sim.vehicles(), self._outflow_10s())
+        return self._state_fn(self._sim.vehicles())
+
+    def render(self) -> np.ndarray | None:
+        """A top-down RGB image (H, W, 3) uint8 of the current state when render_mode='rgb_array'."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self._snap is None:
+            raise RuntimeError("render() needs a running episode; call reset() first")
+        from mixedautonomy_env.render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self._sim.lane_shapes(), self._info)
+        return self._renderer.draw(self._sim.positions(), self._snap.light_state)
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+        self.agents = []
+
+    # -- internals --------------------------------------------------------------------------
+    def _sumo_args(self, seed: int) -> list[str]:
+        s = self.config.sumo
+        return [
+            "-n", str(self._network.net_file), "-r", str(self._demand.route_file),
+            "--step-length", f"{self.config.sim_step:g}", "--seed", str(seed),
+            "--no-step-log", "true", "--no-warnings", "true",
+            "--time-to-teleport", f"{s.time_to_teleport:g}",
+            "--collision.action", s.collision_action, "--collision.stoptime", f"{s.collision_stoptime:g}",
+            "--collision.check-junctions", "true",
+        ]
+
+    def _approaches(self):
+        spec = self._network.spec
+        return (spec.approaches[tl] for tl in spec.lights)
+
+    def _setup_static(self, info: NetworkInfo) -> None:
+        spec = self._network.spec
+        layout = LightLayout.from_links(spec.lights, info.light_links, spec.approaches)
+        self._lights = LightController(layout, self.config.control.yellow_time)
+        cfg, family = self.config, self.config.family
+        if family == "figure_eight":
+            offsets, length = obs_mod.loop_offsets(spec.loop, info)
+            ids = tuple(v.id for v in self._demand.initial)
+            self._state_fn = obs_mod.FigureEightState(ids, offsets, length, cfg.network.speed_limit)
+        elif family == "merge":
+            length = sum(lane.length for lane in info.lanes.values())
+            self._state_fn = obs_mod.MergeState(self._n_cav, length, cfg.network.speed_limit)
+        elif family == "bottleneck":
+            self._state_fn = obs_mod.BottleneckState.build(info)
+        else:
+            lengths = {lane.edge: lane.length for lane in info.lanes.values()}
+            approaches = tuple(spec.approaches[tl] for tl in spec.lights)
+            self._state_fn = obs_mod.GridState(approaches, info.edges, lengths)
+        assert self._state_fn.size == self.state_space.shape[0], (self._state_fn.size, self.state_space)
+        self._outflow_state = OutflowWindow(10.0, cfg.step_length)
+
+    def _advance(self, req: StepRequest) -> Snapshot:
+        snap = self._sim.step(req)
+        if self._n_tl:
+            self._lights.observe(snap.light_state, self.config.step_length)
+        self._outflow_state.add(len(snap.arrived))
+        return snap
+
+    def _outflow_10s(self) -> float:
+        return self._outflow_state.vph()
+
+    def _check_inserted(self, snap: Snapshot) -> None:
+        expected = [v.id for v in self._demand.initial]
+        missing = sorted(set(expected) - set(snap.departed))
+        if missing:
+            raise RuntimeError(
+                f"{self.config.id}: {len(missing)} of {len(expected)} initial vehicles could not be "
+                f"inserted ({', '.join(missing[:5])}...); the network is too crowded for demand.humans + "
+                f"demand.cavs - lower them or lengthen the network"
+            )
+
+    def _parse_actions(self, actions: Mapping[str, Any]) -> tuple[dict[str, float], np.ndarray]:
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict of agent -> action, got {type(actions).__name__}")
+        accel: dict[str, float] = {}
+        switch = np.zeros(self._n_tl, dtype=bool)
+        lo, hi = -self.config.control.max_decel, self.config.control.max_accel
+        slots = self._slots.slots
+        for agent, action in actions.items():
+            kind, _, index = str(agent).partition("_")
+            i = int(index) if index.isdigit() else -1
+            if kind == "cav" and 0 <= i < self._n_cav:
+                a = _accel_value(agent, action)
+                if slots[i] is not None:
+                    accel[slots[i]] = min(max(a, lo), hi)
+            elif kind == "tl" and 0 <= i < self._n_tl:
+                switch[i] = _switch_value(agent, action)
+            else:
+                raise ValueError(f"action for unknown agent {agent!r}; this scenario's agents are "
+                                 f"{_agent_range(self.possible_agents)}")
+        return accel, switch
+
+    def _observe(self, snap: Snapshot, slots: list[str | None]) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        if self._n_cav:
+            cav = obs_mod.cav_observations(snap, slots, self._info)
+            out.update(zip(self.possible_agents[: self._n_cav], cav))
+        if self._n_tl:
+            tl = obs_mod.light_observations(snap, self._lights)
+            out.update(zip(self.possible_agents[self._n_cav:], tl))
+        return out
+
+    def _reward(self, snap: Snapshot, slots: list[str | None]) -> tuple[float, dict[str, float]]:
+        outflow = self._outflow.add(len(snap.arrived))
+        speeds = gaps = np.zeros(0)
+        if self.config.reward.kind == "merge" and snap.cav_ids:
+            index = {vid: i for i, vid in enumerate(snap.cav_ids)}
+            rows = [index[v] for v in slots if v is not None]
+            speeds, gaps = snap.cav_speed[rows], snap.cav_leader_gap[rows]
+        return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,
+                           self._entry_lanes, speeds, gaps)
+
+    def _agent_info(self, agent: str, slots: list[str | None], terms: dict[str, float]) -> dict[str, Any]:
+        present = True
+        if agent.startswith("cav"):
+            present = slots[int(agent[4:])] is not None
+        return {"present": present, "reward_terms": terms}
+
+
+def _agent_range(agents: list[str]) -> str:
+    kinds: dict[str, int] = {}
+    for a in agents:
+        kind = a.split("_")[0]
+        kinds[kind] = kinds.get(kind, 0) + 1
+    return ", ".join(f"{k}_0..{k}_{n - 1}" for k, n in kinds.items()) or "none"
+
+
+def _accel_value(agent: str, action: Any) -> float:
+    """One finite acceleration (m/s^2) from a CAV action of shape (1,) or a scalar."""
+    if isinstance(action, np.ndarray):
+        if action.shape not in ((1,), ()):
+            raise ValueError(f"action for {agent} must have shape (1,), got {action.shape}")
+        if action.dtype.kind not in "fiu":
+            raise TypeError(f"action for {agent} must be a real number array, got dtype {action.dtype}")
+        value = float(action.reshape(-1)[0])
+    elif isinstance(action, (int, float, np.floating, np.integer)) and not isinstance(action, (bool, np.bool_)):
+        value = float(action)
+    elif isinstance(action, (list, tuple)) and len(action) == 1:
+        return _accel_value(agent, np.asarray(action))
+    else:
+        raise TypeError(f"action for {agent} must be a float array of shape (1,), got {type(action).__name__} {action!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"action for {agent} is {value}; accelerations must be finite numbers (m/s^2)")
+    return value
+
+
+def _switch_value(agent: str, action: Any) -> bool:
+    """Keep (0) or switch (1) from a light action: an integer, or an integer array of shape () or (1,)."""
+    if isinstance(action, np.ndarray):
+        if action.shape not in ((), (1,)) or action.dtype.kind not in "iu":
+            raise TypeError(f"action for {agent} must be an integer 0 or 1, got array {action.dtype} {action.shape}")
+        action = action.reshape(-1)[0]
+    if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
+        raise TypeError(f"action for {agent} must be an integer 0 (keep) or 1 (switch), got {action!r}")
+    if action not in (0, 1):
+        raise ValueError(f"action for {agent} must be 0 (keep) or 1 (switch), got {action}")
+    return bool(action)
+
+
+def _resolve_config(scenario: str | ScenarioConfig, overrides: Mapping[str, Any]) -> ScenarioConfig:
+    if isinstance(scenario, ScenarioConfig):
+        if not overrides:
+            return scenario
+        data = merge_tables(config_to_dict(scenario), expand_dotted(overrides))
+        return build_config(ScenarioConfig, data)
+    return load_scenario(scenario, overrides)
+
+
+def parallel_env(scenario: str | ScenarioConfig, render_mode: str | None = None, **overrides: Any) -> MixedAutonomyEnv:
+    """A scenario as a PettingZoo parallel env, e.g. ``parallel_env("grid_1", horizon=100)``."""
+    return MixedAutonomyEnv(scenario, render_mode=render_mode, **overrides)
+
+
+def env(scenario: str | ScenarioConfig, render_mode: str | None = None, **overrides: Any):
+    """A scenario as a PettingZoo AEC env (the parallel env through ``parallel_to_aec``)."""
+    return parallel_to_aec(parallel_env(scenario, render_mode, **overrides))

@@ -1,0 +1,88 @@
+"""Traffic-light switching as in Flow's grid: keep, or switch through yellow.
+
+A light shows green for one of two directions (0 = north-south, 1 = east-west). ``switch`` sets
+yellow on the green links for ``yellow_time`` seconds, then green for the other direction; a switch
+asked for during yellow is ignored. There is no all-red phase and no minimum green (Flow's rules).
+Pure state, no SUMO: the env sends the returned signal strings to the simulation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LightLayout:
+    """Which links of each light serve the north-south direction (``vertical[i][link]``)."""
+
+    ids: tuple[str, ...]
+    vertical: tuple[tuple[bool, ...], ...]
+
+    @classmethod
+    def from_links(cls, ids: tuple[str, ...], links: dict[str, tuple[tuple[str, str], ...]],
+                   approaches: dict[str, tuple[str, str, str, str]]) -> LightLayout:
+        """Build from SUMO's controlled links (incoming lane per link) and the approach edges."""
+        vertical = []
+        for tl in ids:
+            west, south, east, north = approaches[tl]
+            vertical.append(tuple(lane.rsplit("_", 1)[0] in (south, north) for lane, _ in links[tl]))
+        return cls(ids, tuple(vertical))
+
+    def green(self, i: int, direction: int) -> str:
+        return "".join("G" if v == (direction == 0) else "r" for v in self.vertical[i])
+
+    def yellow(self, i: int, from_direction: int) -> str:
+        return "".join("y" if v == (from_direction == 0) else "r" for v in self.vertical[i])
+
+    def parse(self, i: int, state: str) -> tuple[int, bool]:
+        """(direction, yellow) of a signal string; during yellow the direction is the next green."""
+        vert = self.vertical[i]
+        if any(c in "Gg" for c, v in zip(state, vert) if v):
+            return 0, False
+        if any(c in "Gg" for c, v in zip(state, vert) if not v):
+            return 1, False
+        if any(c in "yY" for c, v in zip(state, vert) if v):
+            return 1, True
+        if any(c in "yY" for c, v in zip(state, vert) if not v):
+            return 0, True
+        return 0, False
+
+
+class LightController:
+    """Tracks every light's direction, yellow flag and time in state; issues Flow's keep/switch."""
+
+    def __init__(self, layout: LightLayout, yellow_time: float) -> None:
+        self.layout = layout
+        self.yellow_time = yellow_time
+        n = len(layout.ids)
+        self.direction = np.zeros(n, dtype=np.int64)
+        self.yellow = np.zeros(n, dtype=bool)
+        self.timer = np.zeros(n)  # s the current (direction, yellow) has been shown
+
+    def initial_states(self) -> dict[str, str]:
+        """Signal strings that put every light green north-south (agent control from reset)."""
+        return {tl: self.layout.green(i, 0) for i, tl in enumerate(self.layout.ids)}
+
+    def observe(self, states: tuple[str, ...], dt: float, reset: bool = False) -> None:
+        """Update from the signal strings shown during the last ``dt`` s of simulation."""
+        for i, state in enumerate(states):
+            d, y = self.layout.parse(i, state)
+            changed = reset or d != self.direction[i] or y != self.yellow[i]
+            self.direction[i], self.yellow[i] = d, y
+            self.timer[i] = dt if changed else self.timer[i] + dt
+
+    def command(self, switch: np.ndarray) -> dict[str, str]:
+        """Signal strings for this step: finish yellows, then start the asked-for switches.
+
+        A light whose yellow has been shown ``yellow_time`` s turns green for its new direction; a
+        green light asked to switch turns yellow. A switch asked for during yellow is ignored.
+        """
+        out = {}
+        done = self.yellow & (self.timer >= self.yellow_time - 1e-9)
+        for i in np.flatnonzero(done):
+            out[self.layout.ids[i]] = self.layout.green(i, int(self.direction[i]))
+        for i in np.flatnonzero(np.asarray(switch, bool) & ~self.yellow):
+            out[self.layout.ids[i]] = self.layout.yellow(i, int(self.direction[i]))
+        return out

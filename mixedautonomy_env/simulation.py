@@ -1,0 +1,456 @@
+"""The one module that talks to SUMO.
+
+:class:`Kernel` drives one SUMO simulation through libsumo: start/load, stepping, the commands that
+move vehicles and lights, collisions, emissions and the per-step :class:`Snapshot` of numpy arrays
+that everything else (observations, rewards, faults, metrics) is computed from.
+
+libsumo holds one simulation per process and silently replaces the first when a second starts.
+:func:`open_simulation` therefore gives the first caller in a process the in-process kernel and
+later callers a :class:`WorkerSimulation`: the same kernel in a child process (``python -m
+mixedautonomy_env.simulation``), reached over a pipe with one round trip per env step. Both run the
+same code on the same inputs, so trajectories are identical; the worker is slower per step.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import struct
+import subprocess
+import sys
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+LOOKAHEAD = 200.0  # m, how far ahead/behind leaders and followers are searched
+
+
+@dataclass(frozen=True)
+class LaneInfo:
+    """Static data of one lane (internal junction lanes included)."""
+
+    edge: str
+    index: int
+    length: float  # m
+    max_speed: float  # m/s
+    edge_lanes: int
+    links: tuple[tuple[str, str], ...]  # (next lane, internal lane leading there or "")
+
+
+@dataclass(frozen=True)
+class NetworkInfo:
+    """Static data read from the loaded network once per simulation start."""
+
+    lanes: dict[str, LaneInfo]
+    edges: tuple[str, ...]  # non-internal edges in SUMO's order
+    lights: tuple[str, ...]
+    light_links: dict[str, tuple[tuple[str, str], ...]]  # light -> (incoming lane, outgoing lane) per link
+    light_states: dict[str, str]  # light -> its programme's current state at load
+
+
+@dataclass(frozen=True)
+class Collision:
+    """One collision reported by SUMO (junction collisions included)."""
+
+    time: float  # s
+    collider: str
+    victim: str
+    kind: str  # SUMO's collision type: "collision", "frontal", "junction", ...
+    lane: str
+    pos: float  # m along the lane
+
+
+@dataclass
+class StepRequest:
+    """What to do in one env step: commands first, then ``substeps`` SUMO steps.
+
+    ``accel`` (m/s^2) is applied at every substep to each named vehicle as Flow does:
+    v_next = max(v + a*dt, 0) through ``slowDown`` for one step. ``light_states`` are set once at
+    the start; ``light_programs`` hand a light back to its own programme. ``calls`` are raw
+    kernel commands ``(domain, method, args)`` for fault injection, e.g. ``("vehicle", "setSpeed",
+    ("human_main.3", 0.0))``; ``repeat_calls`` are re-sent before every substep.
+    """
+
+    accel: dict[str, float] = field(default_factory=dict)
+    light_states: dict[str, str] = field(default_factory=dict)
+    light_programs: dict[str, str] = field(default_factory=dict)
+    calls: list[tuple[str, str, tuple]] = field(default_factory=list)
+    repeat_calls: list[tuple[str, str, tuple]] = field(default_factory=list)
+    substeps: int = 1
+
+
+@dataclass
+class Snapshot:
+    """The state after one env step (or after reset), as plain arrays.
+
+    Vehicle arrays follow ``ids`` (SUMO's order). CAV arrays follow ``cav_ids`` (departure order).
+    Gaps are bumper to bumper (m), ``inf`` where there is no leader/follower within LOOKAHEAD.
+    Counts and emissions are summed over the step's substeps.
+    """
+
+    time: float  # s
+    ids: tuple[str, ...]
+    speed: np.ndarray  # m/s
+    cav_ids: tuple[str, ...]
+    cav_speed: np.ndarray
+    cav_lane: tuple[str, ...]
+    cav_lane_pos: np.ndarray  # m
+    cav_leader: tuple[str, ...]  # "" if none
+    cav_leader_speed: np.ndarray
+    cav_leader_gap: np.ndarray
+    cav_follower: tuple[str, ...]
+    cav_follower_speed: np.ndarray
+    cav_follower_gap: np.ndarray
+    light_state: tuple[str, ...]  # current signal strings, in NetworkInfo.lights order
+    approach_halting: np.ndarray  # [lights, 4] halting vehicles per approach edge
+    approach_speed: np.ndarray  # [lights, 4] mean speed per approach edge, m/s
+    departed: tuple[str, ...]
+    arrived: tuple[str, ...]
+    collisions: tuple[Collision, ...]
+    pending: int  # vehicles waiting to be inserted
+    co2_mg: float  # mg emitted during the step by all vehicles
+    fuel_mg: float  # mg of fuel burnt during the step
+    distance_m: float  # vehicle-metres driven during the step
+
+
+class Kernel:
+    """One libsumo simulation. Only this class calls libsumo."""
+
+    def __init__(self) -> None:
+        import libsumo
+
+        self._k = libsumo
+        self._running = False
+        self.info: NetworkInfo | None = None
+        self._modes: dict[str, tuple[int, int]] = {}
+        self._cavs: dict[str, None] = {}  # CAVs in the network, departure order
+        self._approaches: list[tuple[str, ...]] = []
+        self._dt = 1.0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self, args: list[str], modes: dict[str, tuple[int, int]],
+              approaches: list[tuple[str, ...]], step_length: float) -> NetworkInfo:
+        """Start (first call) or reload SUMO with ``args``; return the static network data.
+
+        ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
+        ``approaches`` lists each light's incoming edges (for queue and speed readings).
+        """
+        if self._running:
+            self._k.load(args)
+        else:
+            self._k.start(["sumo", *args])
+            self._running = True
+        self._modes, self._approaches, self._dt = dict(modes), list(approaches), step_length
+        self._cavs = {}
+        if self.info is None:
+            self.info = self._read_network()
+        return self.info
+
+    def close(self) -> None:
+        if self._running:
+            self._k.close()
+            self._running = False
+
+    def _read_network(self) -> NetworkInfo:
+        k = self._k
+        lanes = {}
+        for lane in k.lane.getIDList():
+            edge = k.lane.getEdgeID(lane)
+            links = tuple((link[0], link[4]) for link in k.lane.getLinks(lane))
+            lanes[lane] = LaneInfo(edge, int(lane.rsplit("_", 1)[1]), k.lane.getLength(lane),
+                                   k.lane.getMaxSpeed(lane), k.edge.getLaneNumber(edge), links)
+        edges = tuple(e for e in k.edge.getIDList() if not e.startswith(":"))
+        lights = tuple(k.trafficlight.getIDList())
+        links = {
+            tl: tuple((group[0][0], group[0][1]) if group else ("", "")
+                      for group in k.trafficlight.getControlledLinks(tl))
+            for tl in lights
+        }
+        states = {tl: k.trafficlight.getRedYellowGreenState(tl) for tl in lights}
+        return NetworkInfo(lanes, edges, lights, links, states)
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, req: StepRequest) -> Snapshot:
+        """Apply the request's commands, advance ``req.substeps`` SUMO steps, return the snapshot."""
+        k = self._k
+        for tl, state in req.light_states.items():
+            k.trafficlight.setRedYellowGreenState(tl, state)
+        for tl, program in req.light_programs.items():
+            k.trafficlight.setProgram(tl, program)
+        self._calls(req.calls)
+        departed, arrived, collisions = [], [], []
+        co2 = fuel = dist = 0.0
+        accel = req.accel
+        for _ in range(req.substeps):
+            self._calls(req.repeat_calls)
+            for vid, a in accel.items():
+                k.vehicle.slowDown(vid, max(k.vehicle.getSpeed(vid) + a * self._dt, 0.0), 1e-3)
+            k.simulationStep()
+            new = k.simulation.getDepartedIDList()
+            if new:
+                self._on_depart(new)
+                departed.extend(new)
+            gone = k.simulation.getArrivedIDList()
+            if gone:
+                arrived.extend(gone)
+                if accel:  # no more commands for vehicles that left during this step
+                    accel = {v: a for v, a in accel.items() if v not in set(gone)}
+            for c in k.simulation.getCollisions():
+                collisions.append(Collision(k.simulation.getTime(), c.collider, c.victim, c.type, c.lane, c.pos))
+            c_, f_, d_ = self._emissions()
+            co2, fuel, dist = co2 + c_, fuel + f_, dist + d_
+        return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions), co2, fuel, dist)
+
+    def _calls(self, calls: list[tuple[str, str, tuple]]) -> None:
+        for domain, method, args in calls:
+            getattr(getattr(self._k, domain), method)(*args)
+
+    def _on_depart(self, ids: tuple[str, ...]) -> None:
+        veh = self._k.vehicle
+        for vid in ids:
+            vtype = veh.getTypeID(vid)
+            speed_mode, lc_mode = self._modes.get(vtype, (31, 1621))
+            veh.setSpeedMode(vid, speed_mode)
+            veh.setLaneChangeMode(vid, lc_mode)
+            if vtype == "cav":
+                self._cavs[vid] = None
+
+    def _emissions(self) -> tuple[float, float, float]:
+        """CO2 (mg), fuel (mg) and vehicle-metres of the SUMO step just made."""
+        e = self._k.edge
+        co2 = fuel = dist = 0.0
+        for edge in self._all_edges:
+            n = e.getLastStepVehicleNumber(edge)
+            if n:
+                co2 += e.getCO2Emission(edge)
+                fuel += e.getFuelConsumption(edge)
+                dist += n * e.getLastStepMeanSpeed(edge)
+        return co2 * self._dt, fuel * self._dt, dist * self._dt
+
+    @property
+    def _all_edges(self) -> tuple[str, ...]:
+        if not hasattr(self, "_edge_ids"):
+            self._edge_ids = tuple(self._k.edge.getIDList())
+        return self._edge_ids
+
+    def _snapshot(self, departed, arrived, collisions, co2, fuel, dist) -> Snapshot:
+        k, veh = self._k, self._k.vehicle
+        ids = veh.getIDList()
+        speed = np.fromiter((veh.getSpeed(v) for v in ids), float, len(ids))
+        present = set(ids)
+        for vid in [v for v in self._cavs if v not in present]:
+            del self._cavs[vid]
+        cav_ids = tuple(self._cavs)
+        n = len(cav_ids)
+        c_speed, c_pos = np.empty(n), np.empty(n)
+        l_speed, l_gap = np.full(n, 0.0), np.full(n, np.inf)
+        f_speed, f_gap = np.full(n, 0.0), np.full(n, np.inf)
+        lanes, leaders, followers = [], [], []
+        for i, vid in enumerate(cav_ids):
+            c_speed[i] = veh.getSpeed(vid)
+            c_pos[i] = veh.getLanePosition(vid)
+            lanes.append(veh.getLaneID(vid))
+            min_gap = veh.getMinGap(vid)
+            lead = veh.getLeader(vid, LOOKAHEAD)
+            if lead and lead[0]:
+                leaders.append(lead[0])
+                l_speed[i], l_gap[i] = veh.getSpeed(lead[0]), lead[1] + min_gap
+            else:
+                leaders.append("")
+            fol = veh.getFollower(vid, LOOKAHEAD)
+            if fol and fol[0]:
+                followers.append(fol[0])
+                f_speed[i], f_gap[i] = veh.getSpeed(fol[0]), fol[1] + veh.getMinGap(fol[0])
+            else:
+                followers.append("")
+        lights = self.info.lights if self.info else ()
+        states = tuple(k.trafficlight.getRedYellowGreenState(tl) for tl in lights)
+        halt = np.zeros((len(lights), 4))
+        aspeed = np.zeros((len(lights), 4))
+        for i, approach in enumerate(self._approaches):
+            for j, edge in enumerate(approach):
+                halt[i, j] = k.edge.getLastStepHaltingNumber(edge)
+                aspeed[i, j] = k.edge.getLastStepMeanSpeed(edge)
+        return Snapshot(
+            k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
+            tuple(leaders), l_speed, l_gap, tuple(followers), f_speed, f_gap, states, halt, aspeed,
+            departed, arrived, collisions, len(k.simulation.getPendingVehicles()), co2, fuel, dist,
+        )
+
+    # -- on-demand reads (state(), render(), fault targets) ---------------------------------
+    def vehicles(self) -> dict[str, Any]:
+        """Per-vehicle lane, lane position (m), speed (m/s) and type, in ``ids`` order."""
+        veh = self._k.vehicle
+        ids = veh.getIDList()
+        return {
+            "ids": ids,
+            "lane": tuple(veh.getLaneID(v) for v in ids),
+            "pos": np.fromiter((veh.getLanePosition(v) for v in ids), float, len(ids)),
+            "speed": np.fromiter((veh.getSpeed(v) for v in ids), float, len(ids)),
+            "type": tuple(veh.getTypeID(v) for v in ids),
+        }
+
+    def positions(self) -> dict[str, Any]:
+        """Vehicle ids, x/y positions (m), speeds, types, and the light states (for rendering)."""
+        veh = self._k.vehicle
+        ids = veh.getIDList()
+        xy = np.array([veh.getPosition(v) for v in ids], float).reshape(-1, 2)
+        return {"ids": ids, "xy": xy, "speed": np.array([veh.getSpeed(v) for v in ids]),
+                "type": tuple(veh.getTypeID(v) for v in ids)}
+
+    def lane_shapes(self) -> dict[str, list[tuple[float, float]]]:
+        """The polyline of every lane (m), for rendering."""
+        return {lane: list(self._k.lane.getShape(lane)) for lane in self._k.lane.getIDList()}
+
+    def call(self, domain: str, method: str, *args: Any) -> Any:
+        """Run one libsumo function and return its result (used sparingly: one call each)."""
+        return getattr(getattr(self._k, domain), method)(*args)
+
+
+# -- process ownership and the worker route -------------------------------------------------
+_OWNER: object | None = None  # the in-process simulation holding libsumo, if any
+
+
+class InProcessSimulation:
+    """The kernel in this process (libsumo's one simulation)."""
+
+    in_process = True
+
+    def __init__(self) -> None:
+        global _OWNER
+        self.kernel = Kernel()
+        _OWNER = self
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.kernel, name)
+
+    def close(self) -> None:
+        global _OWNER
+        self.kernel.close()
+        if _OWNER is self:
+            _OWNER = None
+
+
+class WorkerSimulation:
+    """The kernel in a child process; every method is one pipe round trip."""
+
+    in_process = False
+
+    def __init__(self) -> None:
+        to_child_r, to_child_w = os.pipe()
+        from_child_r, from_child_w = os.pipe()
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "mixedautonomy_env.simulation", str(to_child_r), str(from_child_w)],
+            pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
+        )
+        os.close(to_child_r)
+        os.close(from_child_w)
+        self._out = os.fdopen(to_child_w, "wb", buffering=0)
+        self._in = os.fdopen(from_child_r, "rb", buffering=0)
+        self.info: NetworkInfo | None = None
+
+    def _rpc(self, method: str, *args: Any) -> Any:
+        if self._proc.poll() is not None:
+            raise RuntimeError(f"the SUMO worker process exited (code {self._proc.returncode})")
+        _send(self._out, (method, args))
+        ok, value = _recv(self._in)
+        if not ok:
+            raise value
+        return value
+
+    def start(self, *args: Any) -> NetworkInfo:
+        self.info = self._rpc("start", *args)
+        return self.info
+
+    def step(self, req: StepRequest) -> Snapshot:
+        return self._rpc("step", req)
+
+    def vehicles(self) -> dict[str, Any]:
+        return self._rpc("vehicles")
+
+    def positions(self) -> dict[str, Any]:
+        return self._rpc("positions")
+
+    def lane_shapes(self) -> dict[str, list[tuple[float, float]]]:
+        return self._rpc("lane_shapes")
+
+    def call(self, domain: str, method: str, *args: Any) -> Any:
+        return self._rpc("call", domain, method, *args)
+
+    def close(self) -> None:
+        if self._proc.poll() is None:
+            try:
+                _send(self._out, ("exit", ()))
+                self._proc.wait(timeout=10)
+            except (OSError, subprocess.TimeoutExpired):
+                self._proc.kill()
+        for f in (self._out, self._in):
+            try:
+                f.close()
+            except OSError:
+                pass
+
+
+Simulation = InProcessSimulation | WorkerSimulation
+
+
+def open_simulation() -> Simulation:
+    """The in-process kernel if libsumo is free in this process, else a worker (with a warning)."""
+    if _OWNER is None:
+        return InProcessSimulation()
+    warnings.warn(
+        "libsumo runs one simulation per process and another environment holds it, so this "
+        "environment runs SUMO in a worker process. Results are identical but each step is slower; "
+        "for speed use one environment per process (e.g. TorchRL ParallelEnv or a vector env).",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    return WorkerSimulation()
+
+
+def _send(f, obj: Any) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    f.write(struct.pack("<Q", len(data)) + data)
+
+
+def _recv(f) -> Any:
+    head = _read_exact(f, 8)
+    return pickle.loads(_read_exact(f, struct.unpack("<Q", head)[0]))
+
+
+def _read_exact(f, n: int) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        chunk = f.read(n - len(buf))
+        if not chunk:
+            raise EOFError("the SUMO worker closed its pipe")
+        buf += chunk
+    return bytes(buf)
+
+
+def _serve(read_fd: int, write_fd: int) -> None:
+    """Worker loop: run kernel methods sent by the parent until told to exit."""
+    os.dup2(2, 1)  # SUMO's own prints must not reach the protocol pipe
+    inp, out = os.fdopen(read_fd, "rb", buffering=0), os.fdopen(write_fd, "wb", buffering=0)
+    kernel = Kernel()
+    while True:
+        try:
+            method, args = _recv(inp)
+        except EOFError:
+            break
+        if method == "exit":
+            break
+        try:
+            _send(out, (True, getattr(kernel, method)(*args)))
+        except Exception as exc:  # the parent re-raises it
+            _send(out, (False, exc))
+    kernel.close()
+
+
+if __name__ == "__main__":
+    _serve(int(sys.argv[1]), int(sys.argv[2]))
