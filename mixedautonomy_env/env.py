@@ -94,6 +94,8 @@ class MixedAutonomyEnv(ParallelEnv):
         lanes = {e["id"]: int(e["numLanes"]) for e in spec.edges}
         self._entry_lanes = lanes[main[0]] if main else 1
         self._snap: Snapshot | None = None
+        # simulated time (s) at the last step: one insertion step, the warm-up, then the horizon
+        self._episode_end = cfg.sim_step + (cfg.warmup_steps + cfg.horizon) * cfg.step_length
         self._t = 0
         self._lights: LightController | None = None
         self._state_fn = None
@@ -116,7 +118,7 @@ class MixedAutonomyEnv(ParallelEnv):
         if self._sim is None:
             self._sim = open_simulation()
         self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes,
-                                     list(self._approaches()), self.config.sim_step)
+                                     list(self._approaches()), self.config.sim_step, self._episode_end)
         if self._lights is None:
             self._setup_static(self._info)
         self._slots.reset()
@@ -130,8 +132,8 @@ class MixedAutonomyEnv(ParallelEnv):
             snap = self._advance(StepRequest(substeps=self.config.sims_per_step))
         self._snap, self._t = snap, 0
         self.agents = list(self.possible_agents)
-        slots = self._slots.update(snap.cav_ids)
-        return self._observe(snap, slots), {a: self._agent_info(a, slots, {}) for a in self.agents}
+        rows = self._update_slots(snap)
+        return self._observe(snap, rows), {a: self._agent_info(a, rows, {}) for a in self.agents}
 
     def step(self, actions: Mapping[str, Any]):
         """Apply one action per agent (missing agents keep nominal behaviour); advance one env step."""
@@ -143,14 +145,14 @@ class MixedAutonomyEnv(ParallelEnv):
         snap = self._advance(req)
         self._snap = snap
         self._t += 1
-        slots = self._slots.update(snap.cav_ids)
-        reward, terms = self._reward(snap, slots)
+        rows = self._update_slots(snap)
+        reward, terms = self._reward(snap, rows)
         truncated = self._t >= self.config.horizon
-        obs = self._observe(snap, slots)
+        obs = self._observe(snap, rows)
         rewards = dict.fromkeys(self.agents, reward)
         terminations = dict.fromkeys(self.agents, False)
         truncations = dict.fromkeys(self.agents, truncated)
-        infos = {a: self._agent_info(a, slots, terms) for a in self.agents}
+        infos = {a: self._agent_info(a, rows, terms) for a in self.agents}
         if truncated:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
@@ -161,7 +163,7 @@ class MixedAutonomyEnv(ParallelEnv):
             raise RuntimeError("state() needs a running episode; call reset() first")
         family = self.config.family
         if family == "merge":
-            return self._state_fn(self._snap, self._slots.slots)
+            return self._state_fn(self._snap, self._rows)
         if family == "grid":
             return self._state_fn(self._sim.vehicles(), self._lights)
         if family == "bottleneck":
@@ -207,6 +209,7 @@ class MixedAutonomyEnv(ParallelEnv):
         spec = self._network.spec
         layout = LightLayout.from_links(spec.lights, info.light_links, spec.approaches)
         self._lights = LightController(layout, self.config.control.yellow_time)
+        self._lane_feats = obs_mod.lane_features(info)
         cfg, family = self.config, self.config.family
         if family == "figure_eight":
             offsets, length = obs_mod.loop_offsets(spec.loop, info)
@@ -255,41 +258,50 @@ class MixedAutonomyEnv(ParallelEnv):
             kind, _, index = str(agent).partition("_")
             i = int(index) if index.isdigit() else -1
             if kind == "cav" and 0 <= i < self._n_cav:
-                a = _accel_value(agent, action)
+                if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+                    a = float(action[0])  # fast path for the common case
+                    if not math.isfinite(a):
+                        raise ValueError(f"action for {agent} is {a}; accelerations must be finite (m/s^2)")
+                else:
+                    a = _accel_value(agent, action)
                 if slots[i] is not None:
                     accel[slots[i]] = min(max(a, lo), hi)
             elif kind == "tl" and 0 <= i < self._n_tl:
-                switch[i] = _switch_value(agent, action)
+                switch[i] = action == 1 if type(action) in _INTS and 0 <= action <= 1 else _switch_value(agent, action)
             else:
                 raise ValueError(f"action for unknown agent {agent!r}; this scenario's agents are "
                                  f"{_agent_range(self.possible_agents)}")
         return accel, switch
 
-    def _observe(self, snap: Snapshot, slots: list[str | None]) -> dict[str, np.ndarray]:
+    def _update_slots(self, snap: Snapshot) -> np.ndarray:
+        self._rows = SlotTable.rows(self._slots.update(snap.cav_ids), snap.cav_ids)
+        return self._rows
+
+    def _observe(self, snap: Snapshot, rows: np.ndarray) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
         if self._n_cav:
-            cav = obs_mod.cav_observations(snap, slots, self._info)
+            cav = obs_mod.cav_observations(snap, rows, self._lane_feats)
             out.update(zip(self.possible_agents[: self._n_cav], cav))
         if self._n_tl:
             tl = obs_mod.light_observations(snap, self._lights)
             out.update(zip(self.possible_agents[self._n_cav:], tl))
         return out
 
-    def _reward(self, snap: Snapshot, slots: list[str | None]) -> tuple[float, dict[str, float]]:
+    def _reward(self, snap: Snapshot, rows: np.ndarray) -> tuple[float, dict[str, float]]:
         outflow = self._outflow.add(len(snap.arrived))
-        speeds = gaps = np.zeros(0)
-        if self.config.reward.kind == "merge" and snap.cav_ids:
-            index = {vid: i for i, vid in enumerate(snap.cav_ids)}
-            rows = [index[v] for v in slots if v is not None]
-            speeds, gaps = snap.cav_speed[rows], snap.cav_leader_gap[rows]
+        used = rows[rows >= 0]
+        speeds, gaps = snap.cav_speed[used], snap.cav_leader_gap[used]
         return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,
                            self._entry_lanes, speeds, gaps)
 
-    def _agent_info(self, agent: str, slots: list[str | None], terms: dict[str, float]) -> dict[str, Any]:
+    def _agent_info(self, agent: str, rows: np.ndarray, terms: dict[str, float]) -> dict[str, Any]:
         present = True
         if agent.startswith("cav"):
-            present = slots[int(agent[4:])] is not None
-        return {"present": present, "reward_terms": terms}
+            present = bool(rows[int(agent[4:])] >= 0)
+        return {"present": present, "reward_terms": dict(terms)}
+
+
+_INTS = (int, np.int64, np.int32)
 
 
 def _agent_range(agents: list[str]) -> str:

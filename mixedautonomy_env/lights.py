@@ -8,6 +8,7 @@ Pure state, no SUMO: the env sends the returned signal strings to the simulation
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,10 +32,12 @@ class LightLayout:
         return cls(ids, tuple(vertical))
 
     def green(self, i: int, direction: int) -> str:
-        return "".join("G" if v == (direction == 0) else "r" for v in self.vertical[i])
+        """The signal string with ``direction`` green (0 north-south, 1 east-west), the rest red."""
+        return _signal(self.vertical[i], direction, "G")
 
     def yellow(self, i: int, from_direction: int) -> str:
-        return "".join("y" if v == (from_direction == 0) else "r" for v in self.vertical[i])
+        """The signal string with ``from_direction`` yellow, the rest red."""
+        return _signal(self.vertical[i], from_direction, "y")
 
     def parse(self, i: int, state: str) -> tuple[int, bool]:
         """(direction, yellow) of a signal string; during yellow the direction is the next green."""
@@ -50,6 +53,11 @@ class LightLayout:
         return 0, False
 
 
+@functools.lru_cache(maxsize=4096)
+def _signal(vertical: tuple[bool, ...], direction: int, colour: str) -> str:
+    return "".join(colour if v == (direction == 0) else "r" for v in vertical)
+
+
 class LightController:
     """Tracks every light's direction, yellow flag and time in state; issues Flow's keep/switch."""
 
@@ -60,6 +68,7 @@ class LightController:
         self.direction = np.zeros(n, dtype=np.int64)
         self.yellow = np.zeros(n, dtype=bool)
         self.timer = np.zeros(n)  # s the current (direction, yellow) has been shown
+        self._shown: tuple[str, ...] = ("",) * n  # signal strings seen last step
 
     def initial_states(self) -> dict[str, str]:
         """Signal strings that put every light green north-south (agent control from reset)."""
@@ -67,11 +76,15 @@ class LightController:
 
     def observe(self, states: tuple[str, ...], dt: float, reset: bool = False) -> None:
         """Update from the signal strings shown during the last ``dt`` s of simulation."""
-        for i, state in enumerate(states):
-            d, y = self.layout.parse(i, state)
-            changed = reset or d != self.direction[i] or y != self.yellow[i]
-            self.direction[i], self.yellow[i] = d, y
-            self.timer[i] = dt if changed else self.timer[i] + dt
+        if reset:
+            self._shown = ("",) * len(states)
+        self.timer += dt
+        for i, (state, before) in enumerate(zip(states, self._shown)):
+            if state != before:
+                d, y = self.layout.parse(i, state)
+                if reset or d != self.direction[i] or y != self.yellow[i]:
+                    self.direction[i], self.yellow[i], self.timer[i] = d, y, dt
+        self._shown = states
 
     def command(self, switch: np.ndarray) -> dict[str, str]:
         """Signal strings for this step: finish yellows, then start the asked-for switches.

@@ -235,9 +235,12 @@ def _xml(tag: str, rows: tuple[dict, ...] | list[dict]) -> str:
 
 def sumo_version() -> str:
     """The version string of the bundled SUMO (e.g. '1.28.0')."""
-    import sumo
+    from importlib.metadata import PackageNotFoundError, version
 
-    return str(getattr(sumo, "__version__", "unknown"))
+    try:
+        return version("eclipse-sumo")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def cache_root() -> Path:

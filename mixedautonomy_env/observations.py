@@ -35,26 +35,31 @@ TIME_SCALE = 60.0  # s
 QUEUE_SCALE = 40.0  # vehicles
 
 
-def cav_observations(snap: Snapshot, slots: list[str | None], net: NetworkInfo) -> np.ndarray:
-    """[n_slots, 9] float32 observations; ``slots[i]`` is the CAV id in slot i or None."""
-    out = np.zeros((len(slots), len(CAV_FEATURES)), dtype=np.float32)
-    index = {vid: i for i, vid in enumerate(snap.cav_ids)}
-    for s, vid in enumerate(slots):
-        if vid is None:
-            continue
-        i = index[vid]
-        lane = net.lanes[snap.cav_lane[i]]
-        out[s] = (
-            snap.cav_speed[i] / SPEED_SCALE,
-            snap.cav_leader_speed[i] / SPEED_SCALE,
-            min(snap.cav_leader_gap[i], GAP_SCALE) / GAP_SCALE,
-            snap.cav_follower_speed[i] / SPEED_SCALE,
-            min(snap.cav_follower_gap[i], GAP_SCALE) / GAP_SCALE,
-            lane.max_speed / SPEED_SCALE,
-            (lane.length - snap.cav_lane_pos[i]) / DIST_SCALE,
-            lane.index / max(lane.edge_lanes - 1, 1),
-            1.0,
-        )
+def lane_features(net: NetworkInfo) -> dict[str, tuple[float, float, float]]:
+    """Per lane: speed limit (scaled), length (m) and lane position across the road (0..1)."""
+    return {lane: (info.max_speed / SPEED_SCALE, info.length, info.index / max(info.edge_lanes - 1, 1))
+            for lane, info in net.lanes.items()}
+
+
+def cav_observations(snap: Snapshot, slot_rows: np.ndarray, lanes: dict[str, tuple[float, float, float]]
+                     ) -> np.ndarray:
+    """[n_slots, 9] float32 observations; ``slot_rows[i]`` is slot i's row in the snapshot's CAV
+    arrays, or -1 for an empty slot (all zeros)."""
+    out = np.zeros((len(slot_rows), len(CAV_FEATURES)), dtype=np.float32)
+    used = np.flatnonzero(slot_rows >= 0)
+    if not len(used):
+        return out
+    rows = slot_rows[used]
+    lane = np.array([lanes[snap.cav_lane[r]] for r in rows]).reshape(-1, 3)
+    out[used, 0] = snap.cav_speed[rows] / SPEED_SCALE
+    out[used, 1] = snap.cav_leader_speed[rows] / SPEED_SCALE
+    out[used, 2] = np.minimum(snap.cav_leader_gap[rows], GAP_SCALE) / GAP_SCALE
+    out[used, 3] = snap.cav_follower_speed[rows] / SPEED_SCALE
+    out[used, 4] = np.minimum(snap.cav_follower_gap[rows], GAP_SCALE) / GAP_SCALE
+    out[used, 5] = lane[:, 0]
+    out[used, 6] = (lane[:, 1] - snap.cav_lane_pos[rows]) / DIST_SCALE
+    out[used, 7] = lane[:, 2]
+    out[used, 8] = 1.0
     return np.clip(out, 0.0, 1.0, out=out)
 
 
@@ -135,21 +140,20 @@ class MergeState:
     def size(self) -> int:
         return 5 * self.slots
 
-    def __call__(self, snap: Snapshot, slot_ids: list[str | None]) -> np.ndarray:
+    def __call__(self, snap: Snapshot, slot_rows: np.ndarray) -> np.ndarray:
         out = np.zeros((self.slots, 5), dtype=np.float32)
-        index = {vid: i for i, vid in enumerate(snap.cav_ids)}
-        for s, vid in enumerate(slot_ids):
-            if vid is None:
-                continue
-            i = index[vid]
-            v = snap.cav_speed[i]
-            has_lead, has_fol = np.isfinite(snap.cav_leader_gap[i]), np.isfinite(snap.cav_follower_gap[i])
-            v_lead = snap.cav_leader_speed[i] if has_lead else self.max_speed
-            v_fol = snap.cav_follower_speed[i] if has_fol else 0.0
-            out[s] = (v / self.max_speed, (v_lead - v) / self.max_speed,
-                      (snap.cav_leader_gap[i] if has_lead else self.length) / self.length,
-                      (v - v_fol) / self.max_speed,
-                      (snap.cav_follower_gap[i] if has_fol else self.length) / self.length)
+        used = np.flatnonzero(slot_rows >= 0)
+        rows = slot_rows[used]
+        v = snap.cav_speed[rows]
+        lead_gap, fol_gap = snap.cav_leader_gap[rows], snap.cav_follower_gap[rows]
+        has_lead, has_fol = np.isfinite(lead_gap), np.isfinite(fol_gap)
+        v_lead = np.where(has_lead, snap.cav_leader_speed[rows], self.max_speed)
+        v_fol = np.where(has_fol, snap.cav_follower_speed[rows], 0.0)
+        out[used, 0] = v / self.max_speed
+        out[used, 1] = (v_lead - v) / self.max_speed
+        out[used, 2] = np.where(has_lead, lead_gap, self.length) / self.length
+        out[used, 3] = (v - v_fol) / self.max_speed
+        out[used, 4] = np.where(has_fol, fol_gap, self.length) / self.length
         return out.reshape(-1)
 
 

@@ -6,8 +6,8 @@ that everything else (observations, rewards, faults, metrics) is computed from.
 
 libsumo holds one simulation per process and silently replaces the first when a second starts.
 :func:`open_simulation` therefore gives the first caller in a process the in-process kernel and
-later callers a :class:`WorkerSimulation`: the same kernel in a child process (``python -m
-mixedautonomy_env.simulation``), reached over a pipe with one round trip per env step. Both run the
+later callers a :class:`WorkerSimulation`: the same kernel in a child process (started with
+``python -c``), reached over a pipe with one round trip per env step. Both run the
 same code on the same inputs, so trajectories are identical; the worker is slower per step.
 """
 
@@ -16,10 +16,14 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import shutil
 import struct
 import subprocess
 import sys
+import tempfile
+import time
 import warnings
+from xml.etree import ElementTree
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,7 +94,7 @@ class Snapshot:
 
     Vehicle arrays follow ``ids`` (SUMO's order). CAV arrays follow ``cav_ids`` (departure order).
     Gaps are bumper to bumper (m), ``inf`` where there is no leader/follower within LOOKAHEAD.
-    Counts and emissions are summed over the step's substeps.
+    Departures, arrivals and collisions are gathered over all of the step's substeps.
     """
 
     time: float  # s
@@ -112,10 +116,7 @@ class Snapshot:
     departed: tuple[str, ...]
     arrived: tuple[str, ...]
     collisions: tuple[Collision, ...]
-    pending: int  # vehicles waiting to be inserted
-    co2_mg: float  # mg emitted during the step by all vehicles
-    fuel_mg: float  # mg of fuel burnt during the step
-    distance_m: float  # vehicle-metres driven during the step
+    pending: int  # vehicles loaded but not yet inserted (insertion backlog)
 
 
 class Kernel:
@@ -130,16 +131,34 @@ class Kernel:
         self._modes: dict[str, tuple[int, int]] = {}
         self._cavs: dict[str, None] = {}  # CAVs in the network, departure order
         self._approaches: list[tuple[str, ...]] = []
+        self._edge_ids: tuple[str, ...] = ()
         self._dt = 1.0
+        self._tmp: str | None = None  # folder for SUMO's edge-data output
+        # Hot-path getters bound once; libsumo's raw SWIG functions skip a Python wrapper frame.
+        f = _Functions(libsumo)
+        self._step_fn = f("simulation", "step", fallback=libsumo.simulationStep)
+        self._speed, self._slow_down = f("vehicle", "getSpeed"), f("vehicle", "slowDown")
+        self._ids, self._departed = f("vehicle", "getIDList"), f("simulation", "getDepartedIDList")
+        self._arrived, self._collisions = f("simulation", "getArrivedIDList"), f("simulation", "getCollisions")
+        self._leader, self._follower = f("vehicle", "getLeader"), f("vehicle", "getFollower")
+        self._lane_id, self._lane_pos = f("vehicle", "getLaneID"), f("vehicle", "getLanePosition")
+        self._min_gap, self._expected = f("vehicle", "getMinGap"), f("simulation", "getMinExpectedNumber")
+        self._e_speed = f("edge", "getLastStepMeanSpeed")
+        self._e_halting = f("edge", "getLastStepHaltingNumber")
+        self._tl_state = f("trafficlight", "getRedYellowGreenState")
+        self.sumo_seconds = 0.0  # wall time spent inside SUMO's own step, for benchmarks
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self, args: list[str], modes: dict[str, tuple[int, int]],
-              approaches: list[tuple[str, ...]], step_length: float) -> NetworkInfo:
+              approaches: list[tuple[str, ...]], step_length: float, episode_end: float) -> NetworkInfo:
         """Start (first call) or reload SUMO with ``args``; return the static network data.
 
         ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
         ``approaches`` lists each light's incoming edges (for queue and speed readings).
+        ``episode_end`` (s) closes SUMO's own edge-based emission and traffic totals, read back
+        with :meth:`episode_totals` once the simulation reaches that time.
         """
+        args = [*args, "-a", self._edge_data_file(episode_end)]
         if self._running:
             self._k.load(args)
         else:
@@ -149,12 +168,34 @@ class Kernel:
         self._cavs = {}
         if self.info is None:
             self.info = self._read_network()
+            self._edge_ids = tuple(self._k.edge.getIDList())
         return self.info
+
+    def _edge_data_file(self, episode_end: float) -> str:
+        if self._tmp is None:
+            self._tmp = tempfile.mkdtemp(prefix="mixedautonomy-")
+        return write_edge_data_request(self._tmp, episode_end)
+
+    def episode_totals(self) -> dict[str, float]:
+        """SUMO's own totals over the episode: CO2 and fuel (mg), vehicle-metres driven (m).
+
+        SUMO writes them when the simulation reaches ``episode_end``; before that they are 0.
+        """
+        totals = {"co2_mg": 0.0, "fuel_mg": 0.0, "distance_m": 0.0}
+        for edge in _edges_in(os.path.join(self._tmp or "", "emissions.xml")):
+            totals["co2_mg"] += float(edge.get("CO2_abs", 0.0))
+            totals["fuel_mg"] += float(edge.get("fuel_abs", 0.0))
+        for edge in _edges_in(os.path.join(self._tmp or "", "traffic.xml")):
+            totals["distance_m"] += float(edge.get("sampledSeconds", 0.0)) * float(edge.get("speed", 0.0))
+        return totals
 
     def close(self) -> None:
         if self._running:
             self._k.close()
             self._running = False
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
 
     def _read_network(self) -> NetworkInfo:
         k = self._k
@@ -184,27 +225,28 @@ class Kernel:
             k.trafficlight.setProgram(tl, program)
         self._calls(req.calls)
         departed, arrived, collisions = [], [], []
-        co2 = fuel = dist = 0.0
-        accel = req.accel
+        accel, speed, slow_down, dt = req.accel, self._speed, self._slow_down, self._dt
+        clock = time.perf_counter
         for _ in range(req.substeps):
             self._calls(req.repeat_calls)
             for vid, a in accel.items():
-                k.vehicle.slowDown(vid, max(k.vehicle.getSpeed(vid) + a * self._dt, 0.0), 1e-3)
-            k.simulationStep()
-            new = k.simulation.getDepartedIDList()
+                slow_down(vid, max(speed(vid) + a * dt, 0.0), 1e-3)
+            t0 = clock()
+            self._step_fn(0.0)
+            self.sumo_seconds += clock() - t0
+            new = self._departed()
             if new:
                 self._on_depart(new)
                 departed.extend(new)
-            gone = k.simulation.getArrivedIDList()
+            gone = self._arrived()
             if gone:
                 arrived.extend(gone)
                 if accel:  # no more commands for vehicles that left during this step
-                    accel = {v: a for v, a in accel.items() if v not in set(gone)}
-            for c in k.simulation.getCollisions():
+                    gone_set = set(gone)
+                    accel = {v: a for v, a in accel.items() if v not in gone_set}
+            for c in self._collisions():
                 collisions.append(Collision(k.simulation.getTime(), c.collider, c.victim, c.type, c.lane, c.pos))
-            c_, f_, d_ = self._emissions()
-            co2, fuel, dist = co2 + c_, fuel + f_, dist + d_
-        return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions), co2, fuel, dist)
+        return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions))
 
     def _calls(self, calls: list[tuple[str, str, tuple]]) -> None:
         for domain, method, args in calls:
@@ -220,66 +262,44 @@ class Kernel:
             if vtype == "cav":
                 self._cavs[vid] = None
 
-    def _emissions(self) -> tuple[float, float, float]:
-        """CO2 (mg), fuel (mg) and vehicle-metres of the SUMO step just made."""
-        e = self._k.edge
-        co2 = fuel = dist = 0.0
-        for edge in self._all_edges:
-            n = e.getLastStepVehicleNumber(edge)
-            if n:
-                co2 += e.getCO2Emission(edge)
-                fuel += e.getFuelConsumption(edge)
-                dist += n * e.getLastStepMeanSpeed(edge)
-        return co2 * self._dt, fuel * self._dt, dist * self._dt
-
-    @property
-    def _all_edges(self) -> tuple[str, ...]:
-        if not hasattr(self, "_edge_ids"):
-            self._edge_ids = tuple(self._k.edge.getIDList())
-        return self._edge_ids
-
-    def _snapshot(self, departed, arrived, collisions, co2, fuel, dist) -> Snapshot:
-        k, veh = self._k, self._k.vehicle
-        ids = veh.getIDList()
-        speed = np.fromiter((veh.getSpeed(v) for v in ids), float, len(ids))
-        present = set(ids)
-        for vid in [v for v in self._cavs if v not in present]:
-            del self._cavs[vid]
+    def _snapshot(self, departed, arrived, collisions) -> Snapshot:
+        k = self._k
+        ids = self._ids()
+        speed_fn = self._speed
+        speed = np.fromiter(map(speed_fn, ids), float, len(ids))
+        if self._cavs:
+            present = set(ids)
+            for vid in [v for v in self._cavs if v not in present]:
+                del self._cavs[vid]
         cav_ids = tuple(self._cavs)
         n = len(cav_ids)
         c_speed, c_pos = np.empty(n), np.empty(n)
-        l_speed, l_gap = np.full(n, 0.0), np.full(n, np.inf)
-        f_speed, f_gap = np.full(n, 0.0), np.full(n, np.inf)
+        l_speed, l_gap = np.zeros(n), np.full(n, np.inf)
+        f_speed, f_gap = np.zeros(n), np.full(n, np.inf)
         lanes, leaders, followers = [], [], []
         for i, vid in enumerate(cav_ids):
-            c_speed[i] = veh.getSpeed(vid)
-            c_pos[i] = veh.getLanePosition(vid)
-            lanes.append(veh.getLaneID(vid))
-            min_gap = veh.getMinGap(vid)
-            lead = veh.getLeader(vid, LOOKAHEAD)
-            if lead and lead[0]:
-                leaders.append(lead[0])
-                l_speed[i], l_gap[i] = veh.getSpeed(lead[0]), lead[1] + min_gap
-            else:
-                leaders.append("")
-            fol = veh.getFollower(vid, LOOKAHEAD)
-            if fol and fol[0]:
-                followers.append(fol[0])
-                f_speed[i], f_gap[i] = veh.getSpeed(fol[0]), fol[1] + veh.getMinGap(fol[0])
-            else:
-                followers.append("")
+            c_speed[i] = speed_fn(vid)
+            c_pos[i] = self._lane_pos(vid)
+            lanes.append(self._lane_id(vid))
+            lead, gap = self._leader(vid, LOOKAHEAD)
+            leaders.append(lead)
+            if lead:
+                l_speed[i], l_gap[i] = speed_fn(lead), gap + self._min_gap(vid)
+            fol, gap = self._follower(vid, LOOKAHEAD)
+            followers.append(fol)
+            if fol:
+                f_speed[i], f_gap[i] = speed_fn(fol), gap + self._min_gap(fol)
         lights = self.info.lights if self.info else ()
-        states = tuple(k.trafficlight.getRedYellowGreenState(tl) for tl in lights)
+        states = tuple(map(self._tl_state, lights))
         halt = np.zeros((len(lights), 4))
         aspeed = np.zeros((len(lights), 4))
         for i, approach in enumerate(self._approaches):
-            for j, edge in enumerate(approach):
-                halt[i, j] = k.edge.getLastStepHaltingNumber(edge)
-                aspeed[i, j] = k.edge.getLastStepMeanSpeed(edge)
+            halt[i] = [self._e_halting(e) for e in approach]
+            aspeed[i] = [self._e_speed(e) for e in approach]
         return Snapshot(
             k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
             tuple(leaders), l_speed, l_gap, tuple(followers), f_speed, f_gap, states, halt, aspeed,
-            departed, arrived, collisions, len(k.simulation.getPendingVehicles()), co2, fuel, dist,
+            departed, arrived, collisions, max(self._expected() - len(ids), 0),
         )
 
     # -- on-demand reads (state(), render(), fault targets) ---------------------------------
@@ -310,6 +330,42 @@ class Kernel:
     def call(self, domain: str, method: str, *args: Any) -> Any:
         """Run one libsumo function and return its result (used sparingly: one call each)."""
         return getattr(getattr(self._k, domain), method)(*args)
+
+
+def write_edge_data_request(folder: str, episode_end: float) -> str:
+    """Write an additional file asking SUMO for per-edge emission and traffic totals over
+    [0, ``episode_end``) s into ``folder``; return its path."""
+    path = os.path.join(folder, "edgedata.add.xml")
+    common = f'period="{episode_end:g}" begin="0" withInternal="true" excludeEmpty="true"'
+    with open(path, "w") as f:
+        f.write(
+            "<additional>\n"
+            f'  <edgeData id="emissions" type="emissions" file="{folder}/emissions.xml" {common}/>\n'
+            f'  <edgeData id="traffic" file="{folder}/traffic.xml" {common}/>\n'
+            "</additional>\n"
+        )
+    return path
+
+
+def _edges_in(path: str) -> list[ElementTree.Element]:
+    """The <edge> rows of a SUMO edge-data file that SUMO is still writing (root not closed)."""
+    if not os.path.exists(path):
+        return []
+    parser = ElementTree.XMLPullParser(events=("end",))
+    with open(path, "rb") as f:
+        parser.feed(f.read())
+    return [elem for _, elem in parser.read_events() if elem.tag == "edge"]
+
+
+class _Functions:
+    """Look up libsumo functions, preferring the raw SWIG ones (``_libsumo.vehicle_getSpeed``)."""
+
+    def __init__(self, libsumo: Any) -> None:
+        self._lib, self._raw = libsumo, getattr(libsumo, "_libsumo", None)
+
+    def __call__(self, domain: str, name: str, fallback: Any = None) -> Any:
+        raw = getattr(self._raw, f"{domain}_{name}", None)
+        return raw or fallback or getattr(getattr(self._lib, domain), name)
 
 
 # -- process ownership and the worker route -------------------------------------------------
@@ -345,7 +401,7 @@ class WorkerSimulation:
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "mixedautonomy_env.simulation", str(to_child_r), str(from_child_w)],
+            [sys.executable, "-c", f"from mixedautonomy_env.simulation import serve; serve({to_child_r}, {from_child_w})"],
             pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
         )
         os.close(to_child_r)
@@ -372,6 +428,9 @@ class WorkerSimulation:
 
     def vehicles(self) -> dict[str, Any]:
         return self._rpc("vehicles")
+
+    def episode_totals(self) -> dict[str, float]:
+        return self._rpc("episode_totals")
 
     def positions(self) -> dict[str, Any]:
         return self._rpc("positions")
@@ -433,7 +492,7 @@ def _read_exact(f, n: int) -> bytes:
     return bytes(buf)
 
 
-def _serve(read_fd: int, write_fd: int) -> None:
+def serve(read_fd: int, write_fd: int) -> None:
     """Worker loop: run kernel methods sent by the parent until told to exit."""
     os.dup2(2, 1)  # SUMO's own prints must not reach the protocol pipe
     inp, out = os.fdopen(read_fd, "rb", buffering=0), os.fdopen(write_fd, "wb", buffering=0)
@@ -446,11 +505,16 @@ def _serve(read_fd: int, write_fd: int) -> None:
         if method == "exit":
             break
         try:
-            _send(out, (True, getattr(kernel, method)(*args)))
+            reply = (True, getattr(kernel, method)(*args))
         except Exception as exc:  # the parent re-raises it
-            _send(out, (False, exc))
+            reply = (False, exc if _picklable(exc) else RuntimeError(f"{type(exc).__name__}: {exc}"))
+        _send(out, reply)
     kernel.close()
 
 
-if __name__ == "__main__":
-    _serve(int(sys.argv[1]), int(sys.argv[2]))
+def _picklable(obj: Any) -> bool:
+    try:
+        pickle.loads(pickle.dumps(obj))
+        return True
+    except Exception:
+        return False

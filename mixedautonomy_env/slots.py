@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 
 class SlotTable:
     """``n`` slots. A CAV keeps its slot until it leaves the network; a freed slot goes to the
@@ -28,3 +30,9 @@ class SlotTable:
                 self.slots[i] = vid
                 self._where[vid] = i
         return self.slots
+
+    @staticmethod
+    def rows(slots: list[str | None], cav_ids: tuple[str, ...]) -> np.ndarray:
+        """Each slot's row in ``cav_ids`` (the snapshot's CAV arrays), -1 for an empty slot."""
+        index = {vid: i for i, vid in enumerate(cav_ids)}
+        return np.array([-1 if v is None else index[v] for v in slots], dtype=np.int64)
