@@ -97,7 +97,7 @@ class BottleneckNetwork:
     speed_limit: float = 23.0  # m/s
 
 
-Network = Union[FigureEightNetwork, MergeNetwork, GridNetwork, BottleneckNetwork]
+Network = FigureEightNetwork | MergeNetwork | GridNetwork | BottleneckNetwork
 NETWORK_TYPES: dict[str, type] = {
     "figure_eight": FigureEightNetwork,
     "merge": MergeNetwork,

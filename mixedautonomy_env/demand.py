@@ -134,7 +134,7 @@ def _vtype_xml(name: str, vt: VehicleType) -> str:
 
 def _route_xml(cfg: ScenarioConfig, net: BuiltNetwork, types: dict[str, VehicleType],
                initial: tuple[InitialVehicle, ...], end: float) -> str:
-    spec, d = net.spec, cfg.demand
+    spec = net.spec
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>"]
     lines += [_vtype_xml(name, vt) for name, vt in types.items()]
     if spec.loop:

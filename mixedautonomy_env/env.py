@@ -325,7 +325,8 @@ def _accel_value(agent: str, action: Any) -> float:
     elif isinstance(action, (list, tuple)) and len(action) == 1:
         return _accel_value(agent, np.asarray(action))
     else:
-        raise TypeError(f"action for {agent} must be a float array of shape (1,), got {type(action).__name__} {action!r}")
+        raise TypeError(
+            f"action for {agent} must be a float array of shape (1,), got {type(action).__name__} {action!r}")
     if not math.isfinite(value):
         raise ValueError(f"action for {agent} is {value}; accelerations must be finite numbers (m/s^2)")
     return value

@@ -13,6 +13,7 @@ same code on the same inputs, so trajectories are identical; the worker is slowe
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import pickle
@@ -23,9 +24,9 @@ import sys
 import tempfile
 import time
 import warnings
-from xml.etree import ElementTree
 from dataclasses import dataclass, field
 from typing import Any
+from xml.etree import ElementTree
 
 import numpy as np
 
@@ -401,7 +402,8 @@ class WorkerSimulation:
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self._proc = subprocess.Popen(
-            [sys.executable, "-c", f"from mixedautonomy_env.simulation import serve; serve({to_child_r}, {from_child_w})"],
+            [sys.executable, "-c",
+             f"from mixedautonomy_env.simulation import serve; serve({to_child_r}, {from_child_w})"],
             pass_fds=(to_child_r, from_child_w), stdin=subprocess.DEVNULL,
         )
         os.close(to_child_r)
@@ -449,10 +451,8 @@ class WorkerSimulation:
             except (OSError, subprocess.TimeoutExpired):
                 self._proc.kill()
         for f in (self._out, self._in):
-            try:
+            with contextlib.suppress(OSError):
                 f.close()
-            except OSError:
-                pass
 
 
 Simulation = InProcessSimulation | WorkerSimulation
