@@ -130,6 +130,7 @@ class Control:
     """What the agents control and within which bounds."""
 
     cav_slots: int = 0  # fixed number of CAV agents; extra CAVs drive as humans
+    act_only_on_faults: bool = False  # apply agents' actions only while a recovery window is open
     max_accel: float = 3.0  # m/s^2, upper action bound
     max_decel: float = 3.0  # m/s^2, lower action bound is -max_decel
     yellow_time: float = 3.0  # s, a switching light shows yellow this long (Flow's switch_time)
@@ -153,6 +154,67 @@ class Reward:
     outflow_window: float = 5.0  # s
     outflow_per_lane: float = 500.0  # veh/h per entry lane
     zero_on_crash: bool = True  # a step with a collision earns 0 (desired-velocity term)
+
+
+FaultKind = Literal["stall", "hard_brake", "aggressive_driver", "signal_failure", "demand_surge", "sensor_noise"]
+FAULT_KINDS: tuple[str, ...] = typing.get_args(FaultKind)
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One injected fault of a scenario's schedule. Times are s after the episode starts (warm-up
+    excluded); the start is ``start`` or, if ``start_window`` is given, drawn uniformly from it.
+
+    ``target``: which vehicle or light - "any", "human", "cav", a vehicle id, "any_light" or
+    "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route).
+    ``probability``: chance that the fault happens in an episode (drawn from the episode seed).
+    Kind parameters: ``decel`` (hard_brake, m/s^2), ``speed_factor`` (aggressive_driver: commanded
+    speed / lane limit), ``multiplier`` (demand_surge), ``sigma`` (sensor_noise, m/s^2).
+    """
+
+    kind: FaultKind
+    duration: float  # s; `inf` lasts to the end of the episode
+    start: float = 0.0  # s
+    start_window: tuple[float, ...] = ()  # (earliest, latest) s, overrides `start`
+    target: str = "any"
+    probability: float = 1.0
+    decel: float = 7.5  # m/s^2
+    speed_factor: float = 1.3
+    multiplier: float = 2.0
+    sigma: float = 0.01  # m/s^2
+
+
+@dataclass(frozen=True)
+class Detectors:
+    """Fault detection thresholds (run every env step).
+
+    slow_vehicle: a vehicle below ``slow_speed`` for ``slow_time`` s; one waiting at a red or yellow
+    light counts only after ``red_wait_limit`` s (longer than any normal red). throughput_drop: outflow over the last ``throughput_window`` s below
+    ``throughput_fraction`` of ``reference_outflow`` (veh/h, measured fault-free); checked only
+    after ``throughput_after`` s and only when a reference is set.
+    """
+
+    crash: bool = True
+    slow_speed: float = 0.5  # m/s
+    slow_time: float = 10.0  # s
+    red_wait_limit: float = 90.0  # s
+    throughput_window: float = 60.0  # s
+    throughput_fraction: float = 0.5
+    reference_outflow: float = 0.0  # veh/h; 0 switches the throughput detector off
+    throughput_after: float = 120.0  # s after the episode start
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """Recovery windows: open at the first detection; close once no detector has been active for
+    ``hold_time`` s and the mean speed over the last ``speed_window`` s is at least
+    ``speed_fraction`` of the mean speed over the ``pre_fault_window`` s before the window opened.
+    """
+
+    hold_time: float = 10.0  # s
+    speed_fraction: float = 0.8
+    speed_window: float = 10.0  # s
+    pre_fault_window: float = 30.0  # s
 
 
 @dataclass(frozen=True)
@@ -182,6 +244,9 @@ class ScenarioConfig:
     control: Control = field(default_factory=Control)
     reward: Reward = field(default_factory=Reward)
     sumo: SumoOptions = field(default_factory=SumoOptions)
+    faults: tuple[FaultSpec, ...] = ()  # the default fault schedule; [] switches injection off
+    detectors: Detectors = field(default_factory=Detectors)
+    recovery: Recovery = field(default_factory=Recovery)
     notes: str = ""  # where this scenario departs from the paper or Flow, and why
 
     @property
@@ -325,6 +390,29 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
         (cfg.control.yellow_time >= 0, "control.yellow_time must be >= 0 s"),
         (cfg.reward.outflow_window > 0, "reward.outflow_window must be > 0 s"),
     ]
+    d, r = cfg.detectors, cfg.recovery
+    checks += [
+        (d.slow_speed >= 0 and d.slow_time > 0 and d.red_wait_limit > 0,
+         "detectors.slow_speed must be >= 0 and slow_time, red_wait_limit > 0 s"),
+        (d.throughput_window > 0 and 0 <= d.throughput_fraction <= 1, "detectors.throughput_window must be "
+         "> 0 s and throughput_fraction within [0, 1]"),
+        (d.reference_outflow >= 0, "detectors.reference_outflow must be >= 0 veh/h"),
+        (r.hold_time >= 0 and r.speed_window > 0 and r.pre_fault_window > 0, "recovery times must be > 0 s"),
+    ]
+    lights = cfg.family == "grid"
+    for i, f in enumerate(cfg.faults):
+        where = f"faults[{i}] ({f.kind})"
+        checks += [
+            (f.duration > 0, f"{where}: duration must be > 0 s, got {f.duration}"),
+            (f.start >= 0, f"{where}: start must be >= 0 s"),
+            (len(f.start_window) in (0, 2) and (not f.start_window or 0 <= f.start_window[0] <= f.start_window[1]),
+             f"{where}: start_window must be [earliest, latest] with 0 <= earliest <= latest"),
+            (0 <= f.probability <= 1, f"{where}: probability must be within [0, 1]"),
+            (f.kind != "signal_failure" or lights, f"{where}: this scenario has no traffic lights"),
+            (f.kind != "demand_surge" or cfg.family != "figure_eight", f"{where}: a closed network has no inflow"),
+            (f.decel > 0 and f.speed_factor > 0 and f.multiplier >= 0 and f.sigma >= 0,
+             f"{where}: decel, speed_factor must be > 0 and multiplier, sigma >= 0"),
+        ]
     if isinstance(cfg.network, GridNetwork):
         checks.append((cfg.network.rows >= 1 and cfg.network.cols >= 1, "network.rows/cols must be >= 1"))
     if isinstance(cfg.network, BottleneckNetwork):

@@ -30,8 +30,12 @@ from pettingzoo.utils import parallel_to_aec
 from mixedautonomy_env import observations as obs_mod
 from mixedautonomy_env.config import ScenarioConfig, build_config, config_to_dict, expand_dotted, merge_tables
 from mixedautonomy_env.demand import build_demand
+from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
+from mixedautonomy_env.faults import Injection, Injectors
 from mixedautonomy_env.lights import LightController, LightLayout
+from mixedautonomy_env.metrics import EpisodeMetrics, fuel_density
 from mixedautonomy_env.networks import build_network
+from mixedautonomy_env.recovery import RecoveryTracker
 from mixedautonomy_env.rewards import OutflowWindow, team_reward
 from mixedautonomy_env.scenarios import load_scenario
 from mixedautonomy_env.simulation import NetworkInfo, Snapshot, StepRequest, open_simulation
@@ -94,8 +98,18 @@ class MixedAutonomyEnv(ParallelEnv):
         lanes = {e["id"]: int(e["numLanes"]) for e in spec.edges}
         self._entry_lanes = lanes[main[0]] if main else 1
         self._snap: Snapshot | None = None
-        # simulated time (s) at the last step: one insertion step, the warm-up, then the horizon
-        self._episode_end = cfg.sim_step + (cfg.warmup_steps + cfg.horizon) * cfg.step_length
+        # simulated time (s) when the episode starts (after one insertion step and the warm-up) and ends
+        self._episode_start = cfg.sim_step + cfg.warmup_steps * cfg.step_length
+        self._episode_end = self._episode_start + cfg.horizon * cfg.step_length
+        self._gated = cfg.control.act_only_on_faults
+        self._injectors = Injectors(cfg, spec, self._demand.modes)
+        self._recovery = RecoveryTracker(cfg.recovery, cfg.step_length)
+        self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class))
+        self._detectors: FaultDetectors | None = None
+        self._lights_held = False  # lights under agent control (else their own programme)
+        self._mean_speed = 0.0
+        self.fault_log: list[FaultEvent] = []  # this episode's detections
+        self.last_episode: dict[str, float] | None = None  # metrics of the last finished episode
         self._t = 0
         self._lights: LightController | None = None
         self._state_fn = None
@@ -114,48 +128,111 @@ class MixedAutonomyEnv(ParallelEnv):
             warnings.warn(f"reset options are not used by this environment: {sorted(options)}", stacklevel=2)
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
-        sumo_seed = int(self._np_random.integers(0, 2**31 - 1))
+        sumo_seed, fault_seed, noise_seed = (int(x) for x in self._np_random.integers(0, 2**31 - 1, 3))
         if self._sim is None:
             self._sim = open_simulation()
-        self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes,
-                                     list(self._approaches()), self.config.sim_step, self._episode_end)
+        cfg = self.config
+        self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, list(self._approaches()),
+                                     cfg.sim_step, (self._episode_start, self._episode_end),
+                                     cfg.detectors.slow_speed, noise_seed)
         if self._lights is None:
             self._setup_static(self._info)
-        self._slots.reset()
-        self._outflow.reset()
-        first = StepRequest(light_states=self._lights.initial_states(), substeps=1)
+        for part in (self._slots, self._outflow, self._detectors, self._recovery, self._metrics):
+            part.reset()
+        self._injectors.reset(np.random.default_rng(fault_seed))
+        self.fault_log = []
+        self._lights_held = not self._gated
+        first = StepRequest(light_states=self._lights.initial_states() if self._lights_held else {}, substeps=1)
         snap = self._sim.step(first)
         self._check_inserted(snap)
-        self._lights.observe(snap.light_state, self.config.sim_step, reset=True)
+        self._lights.observe(snap.light_state, cfg.sim_step, reset=True)
         self._outflow.add(len(snap.arrived))
-        for _ in range(self.config.warmup_steps):
-            snap = self._advance(StepRequest(substeps=self.config.sims_per_step))
+        for _ in range(cfg.warmup_steps):
+            snap = self._advance(StepRequest(substeps=cfg.sims_per_step))
         self._snap, self._t = snap, 0
+        self._mean_speed = float(snap.speed.mean()) if len(snap.speed) else 0.0
         self.agents = list(self.possible_agents)
         rows = self._update_slots(snap)
-        return self._observe(snap, rows), {a: self._agent_info(a, rows, {}) for a in self.agents}
+        infos = {a: self._agent_info(a, rows, {}, not self._gated, ()) for a in self.agents}
+        return self._observe(snap, rows), infos
 
     def step(self, actions: Mapping[str, Any]):
         """Apply one action per agent (missing agents keep nominal behaviour); advance one env step."""
         if not self.agents:
             raise RuntimeError("step() called with no episode running; call reset() first")
         accel, switch = self._parse_actions(actions)
-        req = StepRequest(accel=accel, light_states=self._lights.command(switch) if self._n_tl else {},
-                          substeps=self.config.sims_per_step)
+        cfg, dt = self.config, self.config.step_length
+        under_control = not self._gated or self._recovery.open
+        faults = self._injectors.plan(self._t * dt, self._snap, self._sim)
+        if not under_control:
+            accel = {}
+        for vid in faults.blocked:
+            accel.pop(vid, None)
+        light_states, light_programs = self._light_commands(under_control, switch, faults.frozen, faults.released)
+        req = StepRequest(accel=accel, light_states=light_states, light_programs=light_programs, calls=faults.calls,
+                          noise_sigma=faults.noise_sigma, substeps=cfg.sims_per_step)
         snap = self._advance(req)
         self._snap = snap
         self._t += 1
+        t = self._t * dt
+        events, active = self._detectors.step(t, snap)
+        self.fault_log.extend(events)
+        if len(snap.speed):
+            self._mean_speed = float(snap.speed.mean())
+        self._recovery.step(t, self._mean_speed, events[0].kind if events else None, active)
         rows = self._update_slots(snap)
         reward, terms = self._reward(snap, rows)
-        truncated = self._t >= self.config.horizon
+        crashes = sum(e.kind == "crash" for e in events)
+        self._metrics.add(snap, reward, crashes, len(events), under_control)
+        truncated = self._t >= cfg.horizon
         obs = self._observe(snap, rows)
         rewards = dict.fromkeys(self.agents, reward)
         terminations = dict.fromkeys(self.agents, False)
         truncations = dict.fromkeys(self.agents, truncated)
-        infos = {a: self._agent_info(a, rows, terms) for a in self.agents}
+        events = tuple(events)
+        infos = {a: self._agent_info(a, rows, terms, under_control, events) for a in self.agents}
         if truncated:
+            self.last_episode = self._episode_summary()
+            for info in infos.values():
+                info["episode"] = self.last_episode
             self.agents = []
         return obs, rewards, terminations, truncations, infos
+
+    @property
+    def injection_log(self) -> list[Injection]:
+        """This episode's injected faults (start and end records)."""
+        return self._injectors.log
+
+    @property
+    def recovery_windows(self):
+        """This episode's recovery windows."""
+        return list(self._recovery.windows)
+
+    def _light_commands(self, under_control: bool, switch: np.ndarray, frozen: set[int], released: set[int]
+                        ) -> tuple[dict[str, str], dict[str, str]]:
+        """Signal strings to set and lights to hand back to their programme this step."""
+        if not self._n_tl:
+            return {}, {}
+        ids, shown = self._lights.layout.ids, self._snap.light_state
+        states: dict[str, str] = {}
+        programs: dict[str, str] = {}
+        if under_control and not self._lights_held:  # take over: hold what each light shows now
+            states.update((tl, shown[i]) for i, tl in enumerate(ids) if i not in frozen)
+            self._lights_held = True
+        elif not under_control and self._lights_held:  # hand back to the programmes
+            programs.update((tl, "0") for i, tl in enumerate(ids) if i not in frozen)
+            self._lights_held = False
+        if not self._lights_held:
+            programs.update((ids[i], "0") for i in released)
+        if under_control:
+            switch = switch & ~np.isin(np.arange(len(ids)), list(frozen))
+            states.update((tl, s) for tl, s in self._lights.command(switch).items()
+                          if ids.index(tl) not in frozen)
+        return states, programs
+
+    def _episode_summary(self) -> dict[str, float]:
+        return self._metrics.summary(self._sim.episode_totals(), self._recovery.summary(),
+                                     sum(i.detail == "start" for i in self._injectors.log))
 
     def state(self) -> np.ndarray:
         """The family's centralized observation (Flow's layout), float32 in [0, 1]."""
@@ -225,6 +302,7 @@ class MixedAutonomyEnv(ParallelEnv):
             approaches = tuple(spec.approaches[tl] for tl in spec.lights)
             self._state_fn = obs_mod.GridState(approaches, info.edges, lengths)
         assert self._state_fn.size == self.state_space.shape[0], (self._state_fn.size, self.state_space)
+        self._detectors = FaultDetectors(cfg.detectors, cfg.step_length, info)
         self._outflow_state = OutflowWindow(10.0, cfg.step_length)
 
     def _advance(self, req: StepRequest) -> Snapshot:
@@ -294,11 +372,13 @@ class MixedAutonomyEnv(ParallelEnv):
         return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,
                            self._entry_lanes, speeds, gaps)
 
-    def _agent_info(self, agent: str, rows: np.ndarray, terms: dict[str, float]) -> dict[str, Any]:
+    def _agent_info(self, agent: str, rows: np.ndarray, terms: dict[str, float], under_control: bool,
+                    events: tuple[FaultEvent, ...]) -> dict[str, Any]:
         present = True
         if agent.startswith("cav"):
             present = bool(rows[int(agent[4:])] >= 0)
-        return {"present": present, "reward_terms": dict(terms)}
+        return {"present": present, "fault_active": self._recovery.open, "under_control": under_control,
+                "faults": events, "reward_terms": dict(terms)}
 
 
 _INTS = (int, np.int64, np.int32)

@@ -78,7 +78,9 @@ class StepRequest:
     v_next = max(v + a*dt, 0) through ``slowDown`` for one step. ``light_states`` are set once at
     the start; ``light_programs`` hand a light back to its own programme. ``calls`` are raw
     kernel commands ``(domain, method, args)`` for fault injection, e.g. ``("vehicle", "setSpeed",
-    ("human_main.3", 0.0))``; ``repeat_calls`` are re-sent before every substep.
+    ("human_main.3", 0.0))``; ``repeat_calls`` are re-sent before every substep. With
+    ``noise_sigma`` > 0 every vehicle's speed after each substep moves by N(0, sigma) * dt, i.e. its
+    applied acceleration gets Gaussian noise (from the kernel's generator, seeded at start).
     """
 
     accel: dict[str, float] = field(default_factory=dict)
@@ -86,6 +88,7 @@ class StepRequest:
     light_programs: dict[str, str] = field(default_factory=dict)
     calls: list[tuple[str, str, tuple]] = field(default_factory=list)
     repeat_calls: list[tuple[str, str, tuple]] = field(default_factory=list)
+    noise_sigma: float = 0.0  # m/s^2, Gaussian noise on every vehicle's applied acceleration
     substeps: int = 1
 
 
@@ -118,6 +121,8 @@ class Snapshot:
     arrived: tuple[str, ...]
     collisions: tuple[Collision, ...]
     pending: int  # vehicles loaded but not yet inserted (insertion backlog)
+    slow_ids: tuple[str, ...] = ()  # vehicles below the kernel's slow_speed
+    slow_lanes: tuple[str, ...] = ()  # their lanes
 
 
 class Kernel:
@@ -147,19 +152,27 @@ class Kernel:
         self._e_speed = f("edge", "getLastStepMeanSpeed")
         self._e_halting = f("edge", "getLastStepHaltingNumber")
         self._tl_state = f("trafficlight", "getRedYellowGreenState")
+        self._set_previous_speed = f("vehicle", "setPreviousSpeed")
+        self._slow_speed = 0.0
+        self._noise = np.random.default_rng(0)
         self.sumo_seconds = 0.0  # wall time spent inside SUMO's own step, for benchmarks
 
     # -- lifecycle -------------------------------------------------------------------------
-    def start(self, args: list[str], modes: dict[str, tuple[int, int]],
-              approaches: list[tuple[str, ...]], step_length: float, episode_end: float) -> NetworkInfo:
+    def start(self, args: list[str], modes: dict[str, tuple[int, int]], approaches: list[tuple[str, ...]],
+              step_length: float, totals_window: tuple[float, float], slow_speed: float = 0.0,
+              noise_seed: int = 0) -> NetworkInfo:
         """Start (first call) or reload SUMO with ``args``; return the static network data.
 
         ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
         ``approaches`` lists each light's incoming edges (for queue and speed readings).
-        ``episode_end`` (s) closes SUMO's own edge-based emission and traffic totals, read back
-        with :meth:`episode_totals` once the simulation reaches that time.
+        ``totals_window`` (begin, end) in s is the span of SUMO's own edge-based emission and traffic
+        totals, read back with :meth:`episode_totals` once the simulation reaches ``end``.
+        Vehicles below ``slow_speed`` (m/s) have their lanes reported in each snapshot.
+        ``noise_seed`` seeds the acceleration noise of :attr:`StepRequest.noise_sigma`.
         """
-        args = [*args, "-a", self._edge_data_file(episode_end)]
+        args = [*args, "-a", self._edge_data_file(*totals_window)]
+        self._slow_speed = slow_speed
+        self._noise = np.random.default_rng(noise_seed)
         if self._running:
             self._k.load(args)
         else:
@@ -172,10 +185,10 @@ class Kernel:
             self._edge_ids = tuple(self._k.edge.getIDList())
         return self.info
 
-    def _edge_data_file(self, episode_end: float) -> str:
+    def _edge_data_file(self, begin: float, end: float) -> str:
         if self._tmp is None:
             self._tmp = tempfile.mkdtemp(prefix="mixedautonomy-")
-        return write_edge_data_request(self._tmp, episode_end)
+        return write_edge_data_request(self._tmp, begin, end)
 
     def episode_totals(self) -> dict[str, float]:
         """SUMO's own totals over the episode: CO2 and fuel (mg), vehicle-metres driven (m).
@@ -247,11 +260,21 @@ class Kernel:
                     accel = {v: a for v, a in accel.items() if v not in gone_set}
             for c in self._collisions():
                 collisions.append(Collision(k.simulation.getTime(), c.collider, c.victim, c.type, c.lane, c.pos))
+            if req.noise_sigma > 0:
+                self._add_noise(req.noise_sigma)
         return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions))
 
     def _calls(self, calls: list[tuple[str, str, tuple]]) -> None:
         for domain, method, args in calls:
             getattr(getattr(self._k, domain), method)(*args)
+
+    def _add_noise(self, sigma: float) -> None:
+        ids = self._ids()
+        speeds = np.fromiter(map(self._speed, ids), float, len(ids))
+        noisy = np.maximum(speeds + self._noise.normal(0.0, sigma, len(ids)) * self._dt, 0.0)
+        set_speed = self._set_previous_speed
+        for vid, v in zip(ids, noisy.tolist()):
+            set_speed(vid, v)
 
     def _on_depart(self, ids: tuple[str, ...]) -> None:
         veh = self._k.vehicle
@@ -297,10 +320,12 @@ class Kernel:
         for i, approach in enumerate(self._approaches):
             halt[i] = [self._e_halting(e) for e in approach]
             aspeed[i] = [self._e_speed(e) for e in approach]
+        slow_ids = tuple(ids[i] for i in np.flatnonzero(speed < self._slow_speed))
         return Snapshot(
             k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
             tuple(leaders), l_speed, l_gap, tuple(followers), f_speed, f_gap, states, halt, aspeed,
             departed, arrived, collisions, max(self._expected() - len(ids), 0),
+            slow_ids, tuple(map(self._lane_id, slow_ids)),
         )
 
     # -- on-demand reads (state(), render(), fault targets) ---------------------------------
@@ -333,11 +358,11 @@ class Kernel:
         return getattr(getattr(self._k, domain), method)(*args)
 
 
-def write_edge_data_request(folder: str, episode_end: float) -> str:
+def write_edge_data_request(folder: str, begin: float, end: float) -> str:
     """Write an additional file asking SUMO for per-edge emission and traffic totals over
-    [0, ``episode_end``) s into ``folder``; return its path."""
+    [``begin``, ``end``) s into ``folder``; return its path."""
     path = os.path.join(folder, "edgedata.add.xml")
-    common = f'period="{episode_end:g}" begin="0" withInternal="true" excludeEmpty="true"'
+    common = f'begin="{begin:g}" end="{end:g}" period="{end - begin:g}" withInternal="true" excludeEmpty="true"'
     with open(path, "w") as f:
         f.write(
             "<additional>\n"

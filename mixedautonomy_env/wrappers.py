@@ -14,7 +14,7 @@ from typing import Any
 
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-NUMERIC_INFO_KEYS = ("present",)
+NUMERIC_INFO_KEYS = ("present", "fault_active", "under_control")
 
 
 class NumericInfoWrapper(BaseParallelWrapper):

@@ -1,0 +1,119 @@
+"""Fault detection, every env step, as pure functions of the :class:`Snapshot`.
+
+* ``crash``: SUMO's collisions (junction collisions included), one event per vehicle pair.
+* ``slow_vehicle``: a vehicle below ``slow_speed`` for ``slow_time`` s, or for ``red_wait_limit`` s
+  if it waits at a red or yellow light (its lane is an approach whose signals are all red or
+  yellow). Active while such a vehicle exists; an event when a vehicle first qualifies.
+* ``throughput_drop``: outflow over the last ``throughput_window`` s below ``throughput_fraction``
+  x the fault-free ``reference_outflow`` (veh/h). Active while below; an event at each onset.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from mixedautonomy_env.config import Detectors as DetectorConfig
+from mixedautonomy_env.simulation import NetworkInfo, Snapshot
+
+DETECTIONS = ("crash", "slow_vehicle", "throughput_drop")
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """A detection: kind, time (s after the episode start), place (lane or "network"), vehicles."""
+
+    kind: str
+    time: float
+    place: str
+    vehicles: tuple[str, ...] = ()
+    detail: str = ""
+
+
+def red_links(info: NetworkInfo) -> dict[str, tuple[tuple[int, tuple[int, ...]], ...]]:
+    """Incoming lane -> ((light index, its link indices), ...) for every light-controlled lane."""
+    out: dict[str, dict[int, list[int]]] = {}
+    for i, tl in enumerate(info.lights):
+        for link, (lane, _) in enumerate(info.light_links[tl]):
+            out.setdefault(lane, {}).setdefault(i, []).append(link)
+    return {lane: tuple((i, tuple(links)) for i, links in lights.items()) for lane, lights in out.items()}
+
+
+class FaultDetectors:
+    """All detectors of one env; :meth:`step` returns this step's events and whether any is active."""
+
+    def __init__(self, cfg: DetectorConfig, step_length: float, info: NetworkInfo) -> None:
+        self.cfg = cfg
+        self._dt = step_length
+        self._red = red_links(info)
+        n = max(1, round(cfg.throughput_window / step_length))
+        self._window: deque[int] = deque(maxlen=n)
+        self._window_s = n * step_length
+        self.reset()
+
+    def reset(self) -> None:
+        self._slow_since: dict[str, tuple[bool, float]] = {}  # vehicle -> (waiting at a light, since)
+        self._fired_slow: set[str] = set()
+        self._crashed: set[frozenset[str]] = set()
+        self._window.clear()
+        self._dropping = False
+
+    def _held_by_light(self, lane: str, states: tuple[str, ...]) -> bool:
+        lights = self._red.get(lane)
+        if not lights:
+            return False
+        return all(states[i][k] in "rRyYu" for i, links in lights for k in links)
+
+    def step(self, t: float, snap: Snapshot) -> tuple[list[FaultEvent], bool]:
+        """Events that fired in the step that ended at episode time ``t`` (s), and whether any
+        detector is active now."""
+        events: list[FaultEvent] = []
+        active = False
+        if self.cfg.crash:
+            for c in snap.collisions:
+                pair = frozenset((c.collider, c.victim))
+                active = True
+                if pair not in self._crashed:
+                    self._crashed.add(pair)
+                    events.append(FaultEvent("crash", t, f"{c.lane}@{c.pos:.1f}", (c.collider, c.victim), c.kind))
+        active |= self._slow(t, snap, events)
+        active |= self._throughput(t, snap, events)
+        return events, active
+
+    def _slow(self, t: float, snap: Snapshot, events: list[FaultEvent]) -> bool:
+        """Slow spells restart when a vehicle starts or stops waiting at a light."""
+        cfg = self.cfg
+        spells: dict[str, tuple[bool, float]] = {}
+        active = False
+        for vid, lane in zip(snap.slow_ids, snap.slow_lanes):
+            held = self._held_by_light(lane, snap.light_state)
+            was_held, since = self._slow_since.get(vid, (held, t - self._dt))
+            if was_held != held:
+                since = t - self._dt
+            spells[vid] = (held, since)
+            slow_for = t - since
+            if slow_for >= (cfg.red_wait_limit if held else cfg.slow_time) - 1e-9:
+                active = True
+                if vid not in self._fired_slow:
+                    self._fired_slow.add(vid)
+                    where = "waiting at a light " if held else ""
+                    events.append(FaultEvent("slow_vehicle", t, lane, (vid,),
+                                             f"{where}below {cfg.slow_speed:g} m/s for {slow_for:g} s"))
+        self._slow_since = spells
+        self._fired_slow &= spells.keys()
+        return active
+
+    def _throughput(self, t: float, snap: Snapshot, events: list[FaultEvent]) -> bool:
+        self._window.append(len(snap.arrived))
+        cfg = self.cfg
+        if cfg.reference_outflow <= 0 or t < cfg.throughput_after or len(self._window) < self._window.maxlen:
+            self._dropping = False
+            return False
+        outflow = 3600.0 * sum(self._window) / self._window_s
+        dropping = outflow < cfg.throughput_fraction * cfg.reference_outflow
+        if dropping and not self._dropping:
+            events.append(FaultEvent("throughput_drop", t, "network", (),
+                                     f"outflow {outflow:.0f} veh/h < {cfg.throughput_fraction:g} x "
+                                     f"{cfg.reference_outflow:g} veh/h"))
+        self._dropping = dropping
+        return dropping

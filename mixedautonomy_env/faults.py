@@ -1,0 +1,240 @@
+"""Fault injection: a scenario's fault schedule, played out in one episode.
+
+Each :class:`~mixedautonomy_env.config.FaultSpec` becomes, at reset, a concrete fault drawn from
+the episode's random generator: whether it happens (``probability``), when (``start`` or a uniform
+draw from ``start_window``) and, when it starts, which vehicle or light it hits (``target``).
+:meth:`Injectors.plan` turns active faults into simulation commands for the next step:
+
+* ``stall``: the vehicle is commanded to speed 0 in its lane, then released;
+* ``hard_brake``: the vehicle brakes at ``decel`` m/s^2 to a standstill and stands until
+  ``duration`` s after the start;
+* ``aggressive_driver``: a human drives at ``speed_factor`` x the speed limit with SUMO's safety
+  checks off (speed mode 0): it ignores safe gaps and can crash;
+* ``signal_failure``: a light is stuck on the signal it shows (no switching, no programme);
+* ``demand_surge``: inflow on the target entries is multiplied by ``multiplier``;
+* ``sensor_noise``: Gaussian noise (``sigma`` m/s^2) on every vehicle's applied acceleration.
+
+Agents' commands never override a faulted vehicle or light. Same seed, same faults.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mixedautonomy_env.config import FaultSpec, ScenarioConfig
+from mixedautonomy_env.networks import NetworkSpec
+from mixedautonomy_env.simulation import Snapshot
+
+VEHICLE_FAULTS = ("stall", "hard_brake", "aggressive_driver")
+AGGRESSIVE_SPEED_MODE = 0  # SUMO: no safe-speed, acceleration, deceleration or right-of-way checks
+
+
+@dataclass(frozen=True)
+class Injection:
+    """One injected fault as it happened: kind, start and end (s after the episode start), target."""
+
+    kind: str
+    start: float
+    end: float
+    target: str
+    detail: str = ""
+
+
+@dataclass
+class _Active:
+    spec: FaultSpec
+    start: float
+    end: float
+    target: str = ""
+    light: int = -1
+    surge: dict[str, float] = field(default_factory=dict)  # entry route -> fractional vehicles owed
+    restore: list[tuple[str, str, tuple]] = field(default_factory=list)
+    hold_from: float | None = None  # hard_brake: when the braking vehicle has stopped
+
+
+@dataclass
+class Commands:
+    """What the active faults ask of the next step."""
+
+    calls: list[tuple[str, str, tuple]] = field(default_factory=list)
+    blocked: set[str] = field(default_factory=set)  # vehicles whose agent commands are ignored
+    frozen: set[int] = field(default_factory=set)  # lights that neither agents nor programmes switch
+    released: set[int] = field(default_factory=set)  # lights unfrozen this step
+    noise_sigma: float = 0.0
+
+
+class Injectors:
+    """Runs a scenario's fault schedule."""
+
+    def __init__(self, cfg: ScenarioConfig, spec: NetworkSpec, modes: dict[str, tuple[int, int]]) -> None:
+        self.specs = cfg.faults
+        self._step = cfg.step_length
+        self._modes = modes
+        self._lights = spec.lights
+        self._exits = set(spec.exits)
+        self._entries = _entry_rates(cfg, spec)
+        self._cav_share = cfg.demand.cav_share
+        self._lc_share = cfg.demand.human_lane_changers
+        self._depart_speed = cfg.demand.depart_speed
+        self._depart_lane = cfg.demand.depart_lane
+        self.log: list[Injection] = []
+        self._pending: list[tuple[float, FaultSpec]] = []
+        self._active: list[_Active] = []
+        self._rng = np.random.default_rng(0)
+        self._surge_count = 0
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Draw this episode's faults (which happen, and when) from ``rng``."""
+        self._rng = rng
+        self.log, self._active, self._surge_count = [], [], 0
+        pending = []
+        for spec in self.specs:
+            happens = rng.random() < spec.probability
+            start = rng.uniform(*spec.start_window) if spec.start_window else spec.start
+            if happens:
+                pending.append((float(start), spec))
+        self._pending = sorted(pending, key=lambda p: p[0])
+
+    def plan(self, t: float, snap: Snapshot, sim) -> Commands:
+        """Commands for the step that starts at episode time ``t`` (s); ``sim`` answers the rare
+        queries needed to pick a target (its lane, type, speed limit)."""
+        out = Commands()
+        while self._pending and self._pending[0][0] <= t + 1e-9:
+            start, spec = self._pending.pop(0)
+            active = self._begin(spec, t, snap, sim, out)
+            if active is not None:
+                self._active.append(active)
+        still = []
+        for a in self._active:
+            gone = a.spec.kind in VEHICLE_FAULTS and a.target not in snap.ids
+            if t >= a.end - 1e-9 or gone:
+                self._finish(a, t, snap, out, gone)
+            else:
+                self._hold(a, t, out)
+                still.append(a)
+        self._active = still
+        return out
+
+    @property
+    def active_kinds(self) -> tuple[str, ...]:
+        return tuple(a.spec.kind for a in self._active)
+
+    # -- per kind -------------------------------------------------------------------------------
+    def _begin(self, spec: FaultSpec, t: float, snap: Snapshot, sim, out: Commands) -> _Active | None:
+        a = _Active(spec, t, t + spec.duration)
+        kind = spec.kind
+        if kind in VEHICLE_FAULTS:
+            vid = self._pick_vehicle(spec.target if kind != "aggressive_driver" else "human", snap, sim)
+            if vid is None:
+                return None  # no suitable vehicle now: the fault does not happen
+            a.target = vid
+            if kind == "stall":
+                out.calls.append(("vehicle", "setSpeed", (vid, 0.0)))
+                a.restore = [("vehicle", "setSpeed", (vid, -1.0))]
+            elif kind == "hard_brake":  # brake at `decel` to a standstill, stand until the end
+                v = float(snap.speed[snap.ids.index(vid)])
+                out.calls.append(("vehicle", "slowDown", (vid, 0.0, max(v / spec.decel, self._step))))
+                a.hold_from = t + v / spec.decel
+                a.restore = [("vehicle", "setSpeed", (vid, -1.0))]
+            else:
+                speed_mode = self._modes.get(sim.call("vehicle", "getTypeID", vid), (31, 0))[0]
+                limit = sim.call("vehicle", "getAllowedSpeed", vid)
+                out.calls += [("vehicle", "setSpeedMode", (vid, AGGRESSIVE_SPEED_MODE)),
+                              ("vehicle", "setSpeed", (vid, limit * spec.speed_factor))]
+                a.restore = [("vehicle", "setSpeed", (vid, -1.0)), ("vehicle", "setSpeedMode", (vid, speed_mode))]
+            out.blocked.add(vid)
+        elif kind == "signal_failure":
+            i = self._pick_light(spec.target)
+            a.light, a.target = i, self._lights[i]
+            out.calls.append(("trafficlight", "setRedYellowGreenState", (a.target, snap.light_state[i])))
+            out.frozen.add(i)
+        elif kind == "demand_surge":
+            a.surge = {route: 0.0 for route in self._surge_routes(spec.target)}
+            a.target = spec.target
+        else:  # sensor_noise
+            a.target = "all vehicles"
+            out.noise_sigma = max(out.noise_sigma, spec.sigma)
+        self.log.append(Injection(kind, t, a.end, a.target, "start"))
+        return a
+
+    def _hold(self, a: _Active, t: float, out: Commands) -> None:
+        kind = a.spec.kind
+        if a.light >= 0:
+            out.frozen.add(a.light)
+        elif kind == "demand_surge":
+            self._surge(a, out)
+        elif kind == "sensor_noise":
+            out.noise_sigma = max(out.noise_sigma, a.spec.sigma)
+        elif a.target:
+            out.blocked.add(a.target)
+            if a.hold_from is not None and t >= a.hold_from - 1e-9:  # hard_brake: stopped, now stand
+                out.calls.append(("vehicle", "setSpeed", (a.target, 0.0)))
+                a.hold_from = None
+
+    def _finish(self, a: _Active, t: float, snap: Snapshot, out: Commands, gone: bool) -> None:
+        if not gone:
+            out.calls += a.restore
+        if a.light >= 0:
+            out.released.add(a.light)
+        self.log.append(Injection(a.spec.kind, a.start, t, a.target, "left the network" if gone else "end"))
+
+    def _pick_vehicle(self, rule: str, snap: Snapshot, sim) -> str | None:
+        cavs = set(snap.cav_ids)
+        if rule == "any":
+            pool = list(snap.ids)
+        elif rule == "cav":
+            pool = [v for v in snap.ids if v in cavs]
+        elif rule == "human":
+            pool = [v for v in snap.ids if v not in cavs]
+        else:
+            pool = [rule] if rule in snap.ids else []
+        order = self._rng.permutation(len(pool)) if pool else []
+        for i in order:  # the first one on an ordinary, non-exit road
+            road = sim.call("vehicle", "getRoadID", pool[i])
+            if road and not road.startswith(":") and road not in self._exits:
+                return pool[i]
+        return None
+
+    def _pick_light(self, rule: str) -> int:
+        if rule.startswith("tl_") and rule[3:].isdigit() and int(rule[3:]) < len(self._lights):
+            return int(rule[3:])
+        return int(self._rng.integers(len(self._lights)))
+
+    def _surge_routes(self, rule: str) -> list[str]:
+        if rule in ("all", "any"):
+            return list(self._entries)
+        return [r for r, role in ((r, v[0]) for r, v in self._entries.items()) if rule in (r, role)]
+
+    def _surge(self, a: _Active, out: Commands) -> None:
+        """Insert (multiplier - 1) x the entry's inflow as extra vehicles, keeping its mix."""
+        for route, owed in a.surge.items():
+            role, rate, speed = self._entries[route]
+            owed += (a.spec.multiplier - 1.0) * rate * self._step / 3600.0
+            while owed >= 1.0:
+                owed -= 1.0
+                if role == "ramp":  # the on-ramp carries humans only
+                    vtype = "human"
+                elif self._rng.random() < self._cav_share:
+                    vtype = "cav"
+                else:
+                    vtype = "human_lc" if self._rng.random() < self._lc_share else "human"
+                vid = f"{'cav' if vtype == 'cav' else 'human'}_surge.{self._surge_count}"
+                self._surge_count += 1
+                out.calls.append(("vehicle", "add", (vid, route, vtype, "now", self._depart_lane, "base",
+                                                     f"{speed:g}")))
+            a.surge[route] = owed
+
+
+def _entry_rates(cfg: ScenarioConfig, spec: NetworkSpec) -> dict[str, tuple[str, float, float]]:
+    """Entry route -> (role, inflow veh/h, depart speed m/s) of an open network."""
+    d = cfg.demand
+    if spec.family == "grid":
+        return {route: (route, d.inflow, d.depart_speed) for route in spec.entries}
+    out = {}
+    if "main" in spec.entries:
+        out[spec.entries["main"]] = ("main", d.inflow, d.depart_speed)
+    if "ramp" in spec.entries and d.ramp_inflow > 0:
+        out[spec.entries["ramp"]] = ("ramp", d.ramp_inflow, d.ramp_depart_speed)
+    return out
