@@ -123,6 +123,7 @@ class Snapshot:
     pending: int  # vehicles loaded but not yet inserted (insertion backlog)
     slow_ids: tuple[str, ...] = ()  # vehicles below the kernel's slow_speed
     slow_lanes: tuple[str, ...] = ()  # their lanes
+    removed: tuple[str, ...] = ()  # vehicles taken out after a crash (not counted as arrived)
 
 
 class Kernel:
@@ -180,6 +181,7 @@ class Kernel:
             self._running = True
         self._modes, self._approaches, self._dt = dict(modes), list(approaches), step_length
         self._cavs = {}
+        self._crashed: set[str] = set()  # vehicles in a collision, until SUMO removes them
         if self.info is None:
             self.info = self._read_network()
             self._edge_ids = tuple(self._k.edge.getIDList())
@@ -238,7 +240,7 @@ class Kernel:
         for tl, program in req.light_programs.items():
             k.trafficlight.setProgram(tl, program)
         self._calls(req.calls)
-        departed, arrived, collisions = [], [], []
+        departed, arrived, removed, collisions = [], [], [], []
         accel, speed, slow_down, dt = req.accel, self._speed, self._slow_down, self._dt
         clock = time.perf_counter
         for _ in range(req.substeps):
@@ -254,15 +256,19 @@ class Kernel:
                 departed.extend(new)
             gone = self._arrived()
             if gone:
-                arrived.extend(gone)
+                for vid in gone:  # SUMO lists vehicles removed after a crash as arrived too
+                    (removed if vid in self._crashed else arrived).append(vid)
                 if accel:  # no more commands for vehicles that left during this step
                     gone_set = set(gone)
                     accel = {v: a for v, a in accel.items() if v not in gone_set}
             for c in self._collisions():
                 collisions.append(Collision(k.simulation.getTime(), c.collider, c.victim, c.type, c.lane, c.pos))
+                self._crashed.update((c.collider, c.victim))
             if req.noise_sigma > 0:
                 self._add_noise(req.noise_sigma)
-        return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions))
+        if removed:
+            self._crashed.difference_update(removed)
+        return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions), tuple(removed))
 
     def _calls(self, calls: list[tuple[str, str, tuple]]) -> None:
         for domain, method, args in calls:
@@ -286,7 +292,7 @@ class Kernel:
             if vtype == "cav":
                 self._cavs[vid] = None
 
-    def _snapshot(self, departed, arrived, collisions) -> Snapshot:
+    def _snapshot(self, departed, arrived, collisions, removed=()) -> Snapshot:
         k = self._k
         ids = self._ids()
         speed_fn = self._speed
@@ -325,7 +331,7 @@ class Kernel:
             k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
             tuple(leaders), l_speed, l_gap, tuple(followers), f_speed, f_gap, states, halt, aspeed,
             departed, arrived, collisions, max(self._expected() - len(ids), 0),
-            slow_ids, tuple(map(self._lane_id, slow_ids)),
+            slow_ids, tuple(map(self._lane_id, slow_ids)), removed,
         )
 
     # -- on-demand reads (state(), render(), fault targets) ---------------------------------

@@ -1,0 +1,108 @@
+"""Compare two systems from per-episode metric records (JSON lines), as the paper does.
+
+Each record is one episode: ``{"scenario": ..., "seed": ..., <metric>: value, ...}`` (what
+``pz-eval`` writes). Episodes pair up by (scenario, seed). For every metric this gives both means,
+the percentage change (new - ref) / |ref| x 100 and a paired t-test (scipy), plus the paper's
+throughput improvement (eq. 13, on outflow) and flow equity (eq. 15, on inflow). Usage::
+
+    python -m mixedautonomy_env.compare NEW.jsonl REF.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mixedautonomy_env.metrics import METRICS
+
+
+def load_records(path: str | Path) -> list[dict]:
+    """Per-episode records from a JSON-lines file (blank lines skipped)."""
+    records = []
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{path}:{n}: not a JSON record ({exc})") from exc
+    return records
+
+
+def pair_records(new: list[dict], ref: list[dict]) -> list[tuple[dict, dict]]:
+    """Episodes of both systems with the same (scenario, seed), in ``ref`` order."""
+    by_key = {(r.get("scenario"), r.get("seed")): r for r in new}
+    pairs = [(by_key[k], r) for r in ref if (k := (r.get("scenario"), r.get("seed"))) in by_key]
+    if not pairs:
+        raise ValueError("no episodes pair up: the two files share no (scenario, seed)")
+    return pairs
+
+
+def _value(record: dict, metric: str) -> float:
+    v = record.get(metric)
+    return math.nan if v is None else float(v)
+
+
+def compare(new: list[dict], ref: list[dict], metrics: tuple[str, ...] = tuple(METRICS)) -> dict[str, dict]:
+    """Per metric: ``new``, ``ref`` (means), ``change_pct``, ``t``, ``p`` (paired t-test), ``n`` pairs.
+
+    Also ``throughput_improvement_pct`` (eq. 13: outflow) and ``flow_equity_pct`` (eq. 15:
+    inflow_new / inflow_ref x 100). Pairs where either value is NaN are left out of that metric.
+    """
+    from scipy import stats
+
+    pairs = pair_records(new, ref)
+    out: dict[str, dict] = {}
+    for m in metrics:
+        a = np.array([_value(x, m) for x, _ in pairs])
+        b = np.array([_value(y, m) for _, y in pairs])
+        ok = np.isfinite(a) & np.isfinite(b)
+        a, b = a[ok], b[ok]
+        row = {"new": float(a.mean()) if len(a) else math.nan, "ref": float(b.mean()) if len(b) else math.nan,
+               "n": int(ok.sum())}
+        row["change_pct"] = _pct(row["new"], row["ref"])
+        if len(a) >= 2 and not np.allclose(a, b):
+            test = stats.ttest_rel(a, b)
+            row["t"], row["p"] = float(test.statistic), float(test.pvalue)
+        else:
+            row["t"], row["p"] = math.nan, math.nan
+        out[m] = row
+    summary = {"throughput_improvement_pct": out["outflow_vph"]["change_pct"] if "outflow_vph" in out else math.nan,
+               "flow_equity_pct": 100.0 * out["inflow_vph"]["new"] / out["inflow_vph"]["ref"]
+               if "inflow_vph" in out and out["inflow_vph"]["ref"] else math.nan,
+               "pairs": len(pairs)}
+    out["summary"] = summary
+    return out
+
+
+def _pct(new: float, ref: float) -> float:
+    return 100.0 * (new - ref) / abs(ref) if ref and math.isfinite(ref) else math.nan
+
+
+def format_table(result: dict[str, dict]) -> str:
+    """A plain-text table of :func:`compare`'s result."""
+    lines = [f"{'metric':24s} {'new':>12s} {'ref':>12s} {'change %':>9s} {'t':>8s} {'p':>8s} {'n':>4s}"]
+    for m, r in result.items():
+        if m == "summary":
+            continue
+        lines.append(f"{m:24s} {r['new']:12.4g} {r['ref']:12.4g} {r['change_pct']:9.1f} {r['t']:8.2f} "
+                     f"{r['p']:8.3g} {r['n']:4d}")
+    s = result["summary"]
+    lines.append(f"throughput improvement (eq. 13): {s['throughput_improvement_pct']:.1f}%   "
+                 f"flow equity (eq. 15): {s['flow_equity_pct']:.1f}%   pairs: {s['pairs']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="Compare per-episode metric records of two systems.")
+    parser.add_argument("new", help="JSON-lines records of the system under test")
+    parser.add_argument("ref", help="JSON-lines records of the reference system")
+    args = parser.parse_args(argv)
+    print(format_table(compare(load_records(args.new), load_records(args.ref))))
+
+
+if __name__ == "__main__":
+    main()

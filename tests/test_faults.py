@@ -1,0 +1,196 @@
+"""Fault injection, detection, recovery windows and the act-only-on-faults gate, on the real SUMO."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import mixedautonomy_env as ma
+from mixedautonomy_env.config import ConfigError
+
+GATED = {"control": {"act_only_on_faults": True}}
+
+
+def run(env, seed=0, policy=None):
+    """One episode; returns the infos of every step."""
+    env.reset(seed=seed)
+    steps = []
+    while env.agents:
+        actions = policy(env) if policy else {}
+        steps.append(env.step(actions)[4])
+    return steps
+
+
+def kinds(env) -> set[str]:
+    return {e.kind for e in env.fault_log}
+
+
+@pytest.mark.parametrize("sid, fault, expected", [
+    ("merge_0", {"kind": "stall", "start": 60.0, "duration": 30.0}, {"slow_vehicle"}),
+    ("merge_1", {"kind": "hard_brake", "start": 60.0, "duration": 15.0}, {"slow_vehicle"}),
+    ("merge_1", {"kind": "aggressive_driver", "start": 60.0, "duration": 60.0}, {"crash"}),
+    ("grid_0", {"kind": "signal_failure", "target": "tl_4", "start": 20.0, "duration": 150.0}, {"slow_vehicle"}),
+    ("merge_1", {"kind": "demand_surge", "target": "ramp", "multiplier": 6.0, "start": 60.0, "duration": 120.0},
+     {"slow_vehicle", "throughput_drop"}),
+    ("figure_eight_1", {"kind": "stall", "start": 20.0, "duration": 15.0}, {"slow_vehicle"}),
+])
+def test_each_injector_makes_its_detector_fire(sid, fault, expected, make_env):
+    env = make_env(sid, faults=[fault], horizon=220 if sid != "figure_eight_1" else 500, **GATED)
+    run(env)
+    assert env.injection_log and env.injection_log[0].kind == fault["kind"]
+    assert kinds(env) & expected, f"{fault['kind']} fired {kinds(env)}"
+    first = min(e.time for e in env.fault_log)
+    assert first >= fault["start"], "nothing fires before the fault"
+
+
+@pytest.mark.parametrize("sid", ["figure_eight_1", "merge_1", "grid_1", "bottleneck_0", "bottleneck_unseen"])
+def test_fault_free_episodes_fire_nothing(sid, make_env):
+    env = make_env(sid, faults=[], **GATED)
+    for seed in (0, 1):
+        infos = run(env, seed)
+        assert env.fault_log == [] and env.injection_log == []
+        assert not any(i["cav_0" if "cav_0" in i else "tl_0"]["fault_active"] for i in infos)
+        assert env.last_episode["crashes"] == 0 and env.last_episode["nsr"] == 0
+
+
+def test_default_schedules_produce_faults_in_most_episodes(make_env):
+    for sid in ("figure_eight_0", "merge_2", "grid_0", "bottleneck_1"):
+        env = make_env(sid, **GATED)
+        hits = 0
+        for seed in range(4):
+            run(env, seed)
+            hits += bool(env.fault_log)
+        assert hits >= 3, sid
+        env.close()
+
+
+def test_same_seed_same_fault_log(make_env):
+    a, b = make_env("merge_2", **GATED), make_env("merge_2", **GATED)
+    logs = []
+    for env, seed in ((a, 3), (b, 3), (a, 4)):
+        run(env, seed)
+        logs.append((list(env.injection_log), list(env.fault_log), env.recovery_windows))
+    assert logs[0] == logs[1]
+    assert logs[0][0] != logs[2][0], "another seed draws other faults"
+
+
+def test_recovery_window_closes_and_ttr_is_open_to_close(make_env):
+    env = make_env("merge_0", faults=[{"kind": "stall", "start": 60.0, "duration": 20.0}], horizon=400, **GATED)
+    infos = run(env)
+    active = [i["cav_0"]["fault_active"] for i in infos]
+    opened = active.index(True)
+    closed = opened + active[opened:].index(False)
+    dt = env.config.step_length
+    window = env.recovery_windows[0]
+    assert window.opened == pytest.approx((opened + 1) * dt) and window.closed == pytest.approx((closed + 1) * dt)
+    assert window.ttr == pytest.approx((closed - opened) * dt)
+    summary = infos[-1]["cav_0"]["episode"]
+    closed_ttrs = [w.ttr for w in env.recovery_windows if w.closed is not None]
+    assert summary["ttr_s"] == pytest.approx(np.mean(closed_ttrs)) and summary["nsr"] == len(closed_ttrs)
+    assert summary["unrecovered"] == sum(w.closed is None for w in env.recovery_windows)
+
+
+def test_gate_holds_actions_back_outside_windows(make_env):
+    def brake(env):
+        return {a: np.array([-1.5], np.float32) for a in env.agents}
+
+    plain = make_env("merge_1", faults=[], horizon=150, **GATED)
+    run(plain, seed=2)
+    nominal = plain.state()
+    infos = run(plain, seed=2, policy=brake)
+    assert np.array_equal(plain.state(), nominal), "no window: actions are not applied"
+    assert not any(i["cav_0"]["under_control"] for i in infos)
+    assert plain.last_episode["recovery_steps"] == 0
+    plain.close()
+
+    faulty = make_env("merge_1", faults=[{"kind": "stall", "start": 40.0, "duration": 30.0}], horizon=150, **GATED)
+    infos = run(faulty, seed=2, policy=brake)
+    under = [i["cav_0"]["under_control"] for i in infos]
+    active = [i["cav_0"]["fault_active"] for i in infos]
+    assert any(under) and not all(under)
+    assert under[1:] == active[:-1], "actions apply exactly in steps that start inside a window"
+    assert faulty.last_episode["recovery_steps"] == sum(under)
+
+
+def test_gated_grid_lights_run_their_programme_until_a_window(make_env):
+    env = make_env("grid_0", faults=[], horizon=120, **GATED)
+    env.reset(seed=0)
+    states = []
+    for _ in range(120):
+        env.step({f"tl_{i}": 1 for i in range(9)})  # switch requests are ignored
+        states.append(env._snap.light_state[0])
+    assert len(set(states)) == 4, "the static programme cycles through its 4 phases"
+
+
+def test_metrics_agree_with_sumo_and_by_hand(make_env):
+    env = make_env("merge_1", faults=[{"kind": "aggressive_driver", "start": 100.0, "duration": 60.0}], horizon=300)
+    env.reset(seed=1)
+    before = len(env._snap.departed)
+    speeds, arrived, removed, rewards = [], 0, 0, 0.0
+    while env.agents:
+        _, rew, _, _, infos = env.step({})
+        speeds.append(env._snap.speed.copy())
+        arrived += len(env._snap.arrived)
+        removed += len(env._snap.removed)
+        rewards += rew["cav_0"]
+    m = infos["cav_0"]["episode"]
+    stat = lambda key: int(env._sim.call("simulation", "getParameter", "", f"stats.{key}"))  # noqa: E731
+    assert m["departed"] + before == stat("vehicles.inserted")
+    assert stat("vehicles.inserted") - stat("vehicles.running") == arrived + removed
+    crashed = {v for e in env.fault_log if e.kind == "crash" for v in e.vehicles}
+    assert removed == len(crashed - set(env._snap.ids)), "crashed vehicles are taken out, not counted as arrived"
+    assert m["arrived"] == arrived and m["crashes"] == stat("safety.collisions") >= 1
+    hours = 300 * env.config.step_length / 3600
+    assert m["outflow_vph"] == pytest.approx(arrived / hours) and m["inflow_vph"] == pytest.approx(m["departed"] / hours)
+    allv = np.concatenate(speeds)
+    assert m["mean_speed_kmh"] == pytest.approx(3.6 * allv.mean())
+    assert m["speed_cv"] == pytest.approx(allv.std() / allv.mean())
+    assert m["episode_return"] == pytest.approx(rewards)
+    assert m["throughput_efficiency"] == pytest.approx(m["outflow_vph"] / m["inflow_vph"])
+    assert 100 < m["co2_g_per_km"] < 600, "CO2 of a petrol passenger car in congested traffic"
+    assert m["fuel_ml_per_km"] == pytest.approx(m["co2_g_per_km"] / 3.08 / 0.745, rel=0.02)
+
+
+def test_sensor_noise_perturbs_accelerations(make_env):
+    plain = make_env("merge_0", faults=[], horizon=60)
+    noisy = make_env("merge_0", faults=[{"kind": "sensor_noise", "duration": float("inf"), "sigma": 0.5}],
+                     horizon=60)
+    plain.reset(seed=0)
+    noisy.reset(seed=0)
+    for _ in range(60):
+        plain.step({})
+        noisy.step({})
+    assert not np.array_equal(plain.state(), noisy.state())
+    assert noisy.fault_log == [] and noisy.injection_log[0].kind == "sensor_noise"
+
+
+def test_fault_config_errors():
+    with pytest.raises(ConfigError, match=r"faults\[0\].kind must be one of \[.*'stall'"):
+        ma.load_scenario("merge_0", {"faults": [{"kind": "meteor", "duration": 3.0}]})
+    with pytest.raises(ConfigError, match=r"faults\[0\] \(stall\): duration must be > 0 s, got -5"):
+        ma.load_scenario("merge_0", {"faults": [{"kind": "stall", "duration": -5.0}]})
+    with pytest.raises(ConfigError, match="detectors.slow_speed must be a number, got str"):
+        ma.load_scenario("merge_0", {"detectors.slow_speed": "fast"})
+    with pytest.raises(ConfigError, match="missing required config key 'faults\\[0\\].duration'"):
+        ma.load_scenario("merge_0", {"faults": [{"kind": "stall"}]})
+    with pytest.raises(ConfigError, match="no traffic lights"):
+        ma.load_scenario("merge_0", {"faults": [{"kind": "signal_failure", "duration": 3.0}]})
+    with pytest.raises(ConfigError, match="closed network has no inflow"):
+        ma.load_scenario("figure_eight_0", {"faults": [{"kind": "demand_surge", "duration": 3.0}]})
+    with pytest.raises(ConfigError, match="start_window must be"):
+        ma.load_scenario("merge_0", {"faults": [{"kind": "stall", "duration": 3.0, "start_window": [5.0, 1.0]}]})
+
+
+def test_infos_carry_fault_fields_and_the_episode_summary(make_env):
+    env = make_env("figure_eight_1", horizon=400, faults=[{"kind": "stall", "start": 5.0, "duration": 20.0}])
+    infos = run(env)
+    fired = [e for i in infos for e in i["cav_0"]["faults"]]
+    assert fired == env.fault_log and fired
+    assert all(set(i["cav_3"]) >= {"present", "fault_active", "under_control", "faults", "reward_terms"}
+               for i in infos)
+    summary = infos[-1]["cav_3"]["episode"]
+    assert set(ma.metrics.METRICS) <= set(summary) and summary is env.last_episode
+    assert "episode" not in infos[-2]["cav_3"]
+    assert math.isnan(summary["throughput_efficiency"]), "a closed network has no inflow"
