@@ -1,19 +1,22 @@
-"""Env throughput and reset cost against plain SUMO, measured side by side in one run.
+"""Env throughput, reset cost and fault-machinery cost against plain SUMO, side by side in one run.
 
-For the largest variant of each family it prints:
+For the largest variant of each family (override with ``--scenarios``) it measures, as medians over
+``--reps`` episodes with the same seeds:
 
-* the plain ``sumo`` binary on the same network, demand, options and seed (SUMO's own ``Duration``,
-  which excludes loading), as simulation steps per second;
-* the env with seeded random actions: env steps/s, the same as simulation steps/s, vehicle-steps/s,
-  and the share of its wall time spent inside SUMO's step;
-* the ratios env / binary in simulation steps/s and in vehicle-steps/s (random actions change the
-  traffic, so the vehicle-step ratio compares equal work);
-* ``reset()`` against libsumo's own ``load()`` + one step of the same network, and against
-  ``load()`` + the scenario's warm-up steps.
+1. throughput: the plain ``sumo`` binary (SUMO's own ``Duration``, loading excluded, with the same
+   options and the same edge-data request the env makes) against the env with seeded random
+   actions (sampled before the clock starts) and no faults; ratios in SUMO steps/s and in
+   vehicle-steps/s (random actions change the traffic, so vehicle-steps compare equal work), and
+   the share of the env's time spent inside SUMO's own step;
+2. nominal: the env under act-only-on-faults with no faults (CAVs on SUMO's car-following, lights
+   on their programmes: the binary's traffic) against the binary;
+3. reset: ``env.reset()`` against libsumo's ``load()`` of the same files + 1 step (and + the
+   warm-up steps, which the env's reset also simulates);
+4. faults: the env with its default fault schedule against no faults (same seeds and actions),
+   per env step and per vehicle-step, and the share of step time spent in injectors, detectors,
+   recovery windows and metrics.
 
-Numbers are medians over ``--reps`` repetitions. Usage::
-
-    python benchmarks/env_step.py [--reps 5] [--scenarios grid_1 bottleneck_2 ...]
+Usage: ``python benchmarks/env_step.py [--reps 5] [--scenarios grid_1 bottleneck_2]``
 """
 
 from __future__ import annotations
@@ -26,75 +29,82 @@ import tempfile
 import time
 
 import mixedautonomy_env as ma
+from mixedautonomy_env.networks import sumo_version
 from mixedautonomy_env.simulation import write_edge_data_request
 
 LARGEST = ("figure_eight_2", "merge_2", "grid_1", "bottleneck_2")
+NOMINAL = {"faults": [], "control": {"act_only_on_faults": True}}
 
 
-def binary_run(env: ma.MixedAutonomyEnv, seed: int, edge_data: bool = True) -> tuple[float, int]:
-    """SUMO's own Duration (s) and vehicle-steps for one episode of the plain binary.
-
-    With ``edge_data`` SUMO also keeps the per-edge emission totals that the env asks for, so both
-    sides do the same SUMO work.
-    """
-    cfg = env.config
-    end = env._episode_end
+def binary_run(env: ma.MixedAutonomyEnv, seed: int) -> tuple[float, int, int]:
+    """SUMO's own Duration (s), vehicle-steps and SUMO steps of one plain-binary episode."""
     with tempfile.TemporaryDirectory() as tmp:
-        extra = ["-a", write_edge_data_request(tmp, end)] if edge_data else []
-        args = env._sumo_args(seed) + extra + ["--end", f"{end:g}", "--duration-log.statistics", "true"]
+        extra = ["-a", write_edge_data_request(tmp, env._episode_start, env._episode_end)]
+        args = env._sumo_args(seed) + extra + ["--end", f"{env._episode_end:g}", "--duration-log.statistics", "true"]
         out = subprocess.run(["sumo", *args], capture_output=True, text=True, check=True).stdout
     duration = float(re.search(r"Duration: ([\d.]+)s", out).group(1))
     ups = float(re.search(r"UPS: ([\d.]+)", out).group(1))
-    del cfg
-    return duration, round(ups * duration)
+    return duration, round(ups * duration), round(env._episode_end / env.config.sim_step)
 
 
-def env_run(env: ma.MixedAutonomyEnv, seed: int) -> tuple[float, int, int, float]:
-    """Wall time (s) of one episode with seeded random actions, env steps, vehicle-steps, SUMO share.
-
-    Actions are sampled before the clock starts, so policy cost is not counted.
-    """
+def env_run(env: ma.MixedAutonomyEnv, seed: int, act: bool = True, timers: dict | None = None):
+    """(wall s, env steps, vehicle-steps, SUMO share) of one episode; actions sampled beforehand."""
     env.reset(seed=seed)
     for i, agent in enumerate(env.possible_agents):
         env.action_space(agent).seed(seed + i)
-    pool = [{a: env.action_space(a).sample() for a in env.possible_agents} for _ in range(64)]
+    pool = [{a: env.action_space(a).sample() for a in env.possible_agents} if act else {} for _ in range(64)]
     kernel = env._sim.kernel
     sumo0 = kernel.sumo_seconds
+    if timers is not None:
+        timers.clear()
     steps = vehicle_steps = 0
     t0 = time.perf_counter()
     while env.agents:
         env.step(pool[steps % len(pool)])
         steps += 1
-        vehicle_steps += len(env._snap.ids)
+        vehicle_steps += len(env._snap.ids) * env.config.sims_per_step  # vehicles counted per SUMO step
     wall = time.perf_counter() - t0
     return wall, steps, vehicle_steps, (kernel.sumo_seconds - sumo0) / wall
 
 
-def reset_times(env: ma.MixedAutonomyEnv, reps: int) -> float:
-    times = []
-    for r in range(reps):
-        t0 = time.perf_counter()
-        env.reset(seed=100 + r)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+def instrument(env: ma.MixedAutonomyEnv) -> dict[str, float]:
+    """Wrap the env's fault machinery with timers (benchmark only); returns the running totals."""
+    totals: dict[str, float] = {}
+    parts = {"injectors": (env._injectors, "plan"), "detectors": (env._detectors, "step"),
+             "recovery": (env._recovery, "step"), "metrics": (env._metrics, "add")}
+    for name, (obj, method) in parts.items():
+        inner = getattr(obj, method)
+
+        def timed(*a, _inner=inner, _name=name, **k):
+            t = time.perf_counter()
+            try:
+                return _inner(*a, **k)
+            finally:
+                totals[_name] = totals.get(_name, 0.0) + time.perf_counter() - t
+        setattr(obj, method, timed)
+    return totals
 
 
-def libsumo_load_times(env: ma.MixedAutonomyEnv, reps: int, warmup_steps: int) -> float:
-    """libsumo's load() of the same files + 1 + ``warmup_steps`` plain steps (median, s)."""
+def libsumo_load(env: ma.MixedAutonomyEnv, reps: int, steps: int) -> float:
+    """Median s of libsumo's load() of the env's files (with its edge-data request) + ``steps`` steps."""
     import libsumo
 
-    cfg = env.config
-    args = env._sumo_args(1)
-    libsumo.start(["sumo", *args])
-    times = []
-    for r in range(reps):
-        t0 = time.perf_counter()
-        libsumo.load(env._sumo_args(100 + r))
-        for _ in range(1 + warmup_steps * cfg.sims_per_step):
-            libsumo.simulationStep()
-        times.append(time.perf_counter() - t0)
-    libsumo.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        extra = ["-a", write_edge_data_request(tmp, env._episode_start, env._episode_end)]
+        libsumo.start(["sumo", *env._sumo_args(1), *extra])
+        times = []
+        for r in range(reps):
+            t0 = time.perf_counter()
+            libsumo.load([*env._sumo_args(100 + r), *extra])
+            for _ in range(steps):
+                libsumo.simulationStep()
+            times.append(time.perf_counter() - t0)
+        libsumo.close()
     return statistics.median(times)
+
+
+def med(xs) -> float:
+    return statistics.median(list(xs))
 
 
 def main() -> None:
@@ -102,34 +112,69 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--scenarios", nargs="+", default=list(LARGEST))
     args = parser.parse_args()
-    print(f"SUMO {ma.networks.sumo_version()}, median of {args.reps} episodes each, seeded random actions")
-    header = (f"{'scenario':16s} {'binary st/s':>11s} {'env steps/s':>11s} {'ratio':>6s} {'binary vst/s':>12s} "
-              f"{'env vst/s':>10s} {'ratio':>6s} {'in SUMO':>7s} | {'reset ms':>8s} {'load ms':>8s} {'ratio':>6s} "
-              f"{'load+warm':>9s} {'ratio':>6s}")
-    print(header)
+    seeds = range(args.reps)
+    print(f"SUMO {sumo_version()}; medians over {args.reps} episodes (seeds 0..{args.reps - 1})\n")
+    rows = []
     for sid in args.scenarios:
-        probe = ma.parallel_env(sid)
+        probe = ma.parallel_env(sid, faults=[])
         cfg = probe.config
-        load = libsumo_load_times(probe, args.reps, 0)
-        load_warm = libsumo_load_times(probe, args.reps, cfg.warmup_steps) if cfg.warmup_steps else load
-        env = ma.parallel_env(sid)
-        env.reset(seed=0)  # builds caches, claims libsumo
-        reset = reset_times(env, args.reps)
-        runs = [env_run(env, seed) for seed in range(args.reps)]
+        load1 = libsumo_load(probe, args.reps, 1)
+        load_warm = libsumo_load(probe, args.reps, 1 + cfg.warmup_steps * cfg.sims_per_step)
+        bins = [binary_run(probe, s) for s in seeds]
+        bin_rate = med(b[2] / b[0] for b in bins)
+        bin_vrate = med(b[1] / b[0] for b in bins)
+
+        env = ma.parallel_env(sid, faults=[])
+        env.reset(seed=0)
+        resets = []
+        for r in seeds:
+            t0 = time.perf_counter()
+            env.reset(seed=100 + r)
+            resets.append(time.perf_counter() - t0)
+        free = [env_run(env, s) for s in seeds]
         env.close()
-        bins = [binary_run(probe, seed) for seed in range(args.reps)]
-        sim_steps = runs[0][1] * cfg.sims_per_step
-        env_rate = statistics.median(r[1] * cfg.sims_per_step / r[0] for r in runs)
-        env_vrate = statistics.median(r[2] / r[0] for r in runs)
-        sumo_share = statistics.median(r[3] for r in runs)
-        bin_rate = statistics.median((sim_steps + cfg.warmup_steps * cfg.sims_per_step + 1) / b[0] for b in bins)
-        bin_vrate = statistics.median(b[1] / b[0] for b in bins)
-        print(f"{sid:16s} {bin_rate:11.0f} {env_rate / cfg.sims_per_step:11.0f} {env_rate / bin_rate:6.2f} "
-              f"{bin_vrate:12.0f} {env_vrate:10.0f} {env_vrate / bin_vrate:6.2f} {sumo_share:7.0%} | "
-              f"{1e3 * reset:8.1f} {1e3 * load:8.1f} {reset / load:6.2f} {1e3 * load_warm:9.1f} "
-              f"{reset / load_warm:6.2f}")
-    print("st/s: SUMO steps per second; ratio compares SUMO steps/s (env steps x sims_per_step); vst/s: vehicle-steps/s;")
-    print("'in SUMO': share of the env's step time spent in SUMO's own simulationStep.")
+        nominal_env = ma.parallel_env(sid, **NOMINAL)
+        nominal = [env_run(nominal_env, s, act=False) for s in seeds]
+        nominal_env.close()
+        faulty_env = ma.parallel_env(sid)
+        faulty_env.reset(seed=0)
+        timers = instrument(faulty_env)
+        faulty, shares = [], []
+        for s in seeds:
+            faulty.append(env_run(faulty_env, s, timers=timers))
+            shares.append(sum(timers.values()) / faulty[-1][0])
+        faulty_env.close()
+
+        k = cfg.sims_per_step
+        env_rate = med(r[1] * k / r[0] for r in free)
+        rows.append({
+            "sid": sid, "bin": bin_rate, "env_steps": env_rate / k, "ratio": env_rate / bin_rate,
+            "vratio": med(r[2] / r[0] for r in free) / bin_vrate, "in_sumo": med(r[3] for r in free),
+            "nominal_ratio": med(r[1] * k / r[0] for r in nominal) / bin_rate,
+            "nominal_vratio": med(r[2] / r[0] for r in nominal) / bin_vrate,
+            "reset_ms": 1e3 * med(resets), "load_ms": 1e3 * load1, "load_warm_ms": 1e3 * load_warm,
+            "fault_step": med(f[0] / f[1] for f in faulty) / med(r[0] / r[1] for r in free),
+            "fault_vstep": med(f[0] / f[2] for f in faulty) / med(r[0] / r[2] for r in free),
+            "machinery": med(shares),
+        })
+    print("1-2. throughput against the plain sumo binary (same network, demand, seed and options)")
+    print(f"{'scenario':16s} {'binary st/s':>11s} {'env steps/s':>11s} {'st/s ratio':>10s} {'vst/s ratio':>11s} "
+          f"{'in SUMO':>8s} | {'nominal st/s ratio':>18s} {'vst/s ratio':>11s}")
+    for r in rows:
+        print(f"{r['sid']:16s} {r['bin']:11.0f} {r['env_steps']:11.0f} {r['ratio']:10.2f} {r['vratio']:11.2f} "
+              f"{r['in_sumo']:8.0%} | {r['nominal_ratio']:18.2f} {r['nominal_vratio']:11.2f}")
+    print("\n3. reset against libsumo's own load of the same network")
+    print(f"{'scenario':16s} {'reset ms':>9s} {'load+1 ms':>10s} {'ratio':>6s} {'load+warm-up ms':>16s} {'ratio':>6s}")
+    for r in rows:
+        print(f"{r['sid']:16s} {r['reset_ms']:9.1f} {r['load_ms']:10.1f} {r['reset_ms'] / r['load_ms']:6.2f} "
+              f"{r['load_warm_ms']:16.1f} {r['reset_ms'] / r['load_warm_ms']:6.2f}")
+    print("\n4. default fault schedule against no faults (same seeds and random actions)")
+    print(f"{'scenario':16s} {'time/step ratio':>15s} {'time/veh-step ratio':>19s} {'machinery share':>15s}")
+    for r in rows:
+        print(f"{r['sid']:16s} {r['fault_step']:15.2f} {r['fault_vstep']:19.2f} {r['machinery']:15.1%}")
+    print("\nst/s: SUMO steps per second (env steps x sims_per_step); vst/s: vehicle-steps per second;")
+    print("'in SUMO': share of the env's wall time inside SUMO's simulationStep; 'machinery': share of the faulty")
+    print("env's step time spent in injectors, detectors, recovery windows and metrics.")
 
 
 if __name__ == "__main__":

@@ -189,9 +189,10 @@ class Detectors:
     """Fault detection thresholds (run every env step).
 
     slow_vehicle: a vehicle below ``slow_speed`` for ``slow_time`` s; one waiting at a red or yellow
-    light counts only after ``red_wait_limit`` s (longer than any normal red). throughput_drop: outflow over the last ``throughput_window`` s below
-    ``throughput_fraction`` of ``reference_outflow`` (veh/h, measured fault-free); checked only
-    after ``throughput_after`` s and only when a reference is set.
+    light counts only after ``red_wait_limit`` s (longer than any normal red). throughput_drop:
+    outflow over the last ``throughput_window`` s below ``throughput_fraction`` of
+    ``reference_outflow`` (veh/h, measured fault-free); checked only after ``throughput_after`` s
+    and only when a reference is set.
     """
 
     crash: bool = True

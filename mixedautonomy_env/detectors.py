@@ -84,9 +84,12 @@ class FaultDetectors:
         """Slow spells restart when a vehicle starts or stops waiting at a light."""
         cfg = self.cfg
         spells: dict[str, tuple[bool, float]] = {}
+        held_lanes: dict[str, bool] = {}
         active = False
         for vid, lane in zip(snap.slow_ids, snap.slow_lanes):
-            held = self._held_by_light(lane, snap.light_state)
+            held = held_lanes.get(lane)
+            if held is None:
+                held = held_lanes[lane] = self._held_by_light(lane, snap.light_state)
             was_held, since = self._slow_since.get(vid, (held, t - self._dt))
             if was_held != held:
                 since = t - self._dt

@@ -324,8 +324,8 @@ class Kernel:
         halt = np.zeros((len(lights), 4))
         aspeed = np.zeros((len(lights), 4))
         for i, approach in enumerate(self._approaches):
-            halt[i] = [self._e_halting(e) for e in approach]
-            aspeed[i] = [self._e_speed(e) for e in approach]
+            halt[i] = list(map(self._e_halting, approach))
+            aspeed[i] = list(map(self._e_speed, approach))
         slow_ids = tuple(ids[i] for i in np.flatnonzero(speed < self._slow_speed))
         return Snapshot(
             k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,

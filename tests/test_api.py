@@ -6,12 +6,11 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import FAMILY_EXAMPLES
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 import mixedautonomy_env as ma
 from mixedautonomy_env.wrappers import NumericInfoWrapper
-
-from conftest import FAMILY_EXAMPLES
 
 SHORT = {"horizon": 12}
 

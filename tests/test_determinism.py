@@ -9,8 +9,6 @@ import warnings
 import pytest
 from conftest import rollout_digest
 
-import mixedautonomy_env as ma
-
 SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})

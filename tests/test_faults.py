@@ -143,7 +143,8 @@ def test_metrics_agree_with_sumo_and_by_hand(make_env):
     assert removed == len(crashed - set(env._snap.ids)), "crashed vehicles are taken out, not counted as arrived"
     assert m["arrived"] == arrived and m["crashes"] == stat("safety.collisions") >= 1
     hours = 300 * env.config.step_length / 3600
-    assert m["outflow_vph"] == pytest.approx(arrived / hours) and m["inflow_vph"] == pytest.approx(m["departed"] / hours)
+    assert m["outflow_vph"] == pytest.approx(arrived / hours)
+    assert m["inflow_vph"] == pytest.approx(m["departed"] / hours)
     allv = np.concatenate(speeds)
     assert m["mean_speed_kmh"] == pytest.approx(3.6 * allv.mean())
     assert m["speed_cv"] == pytest.approx(allv.std() / allv.mean())

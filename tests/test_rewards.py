@@ -13,7 +13,8 @@ from mixedautonomy_env.rewards import OutflowWindow, desired_velocity, headway_p
 
 def test_desired_velocity_by_hand():
     # speeds 10 and 20 m/s, target 20: (20*sqrt(2) - 10) / (20*sqrt(2))
-    assert desired_velocity(np.array([10.0, 20.0]), 20.0) == pytest.approx((20 * math.sqrt(2) - 10) / (20 * math.sqrt(2)))
+    best = 20 * math.sqrt(2)
+    assert desired_velocity(np.array([10.0, 20.0]), 20.0) == pytest.approx((best - 10) / best)
     assert desired_velocity(np.array([20.0, 20.0, 20.0]), 20.0) == pytest.approx(1.0)
     assert desired_velocity(np.array([0.0, 0.0]), 20.0) == pytest.approx(0.0)
     assert desired_velocity(np.zeros(0), 20.0) == 0.0
