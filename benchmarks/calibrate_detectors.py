@@ -1,7 +1,7 @@
 """Fault-free statistics per scenario, from which the detector defaults in configs/families were set.
 
 Runs fault-free episodes under nominal control (CAVs on SUMO's car-following, lights on their own
-programme: ``act_only_on_faults`` with no faults) and prints, per scenario, medians over seeds of:
+programme: ``control.actions = "never"``, no faults) and prints, per scenario, medians over seeds of:
 the longest time any vehicle stays below each speed threshold (not waiting at a light), the longest
 wait at a red light, the mean and the 5th percentile of the windowed outflow (veh/h) after
 ``throughput_after``, and collisions. Usage::
@@ -23,7 +23,7 @@ THRESHOLDS = (0.1, 0.5, 1.0, 2.0)  # m/s
 
 
 def episode_stats(sid: str, seed: int) -> dict[str, float]:
-    env = ma.parallel_env(sid, faults=[], control={"act_only_on_faults": True},
+    env = ma.parallel_env(sid, faults=[], control={"actions": "never"},
                           detectors={"slow_speed": max(THRESHOLDS)})
     env.reset(seed=seed)
     dt, det = env.config.step_length, env.config.detectors

@@ -8,8 +8,8 @@ For the largest variant of each family (override with ``--scenarios``) it measur
    actions (sampled before the clock starts) and no faults; ratios in SUMO steps/s and in
    vehicle-steps/s (random actions change the traffic, so vehicle-steps compare equal work), and
    the share of the env's time spent inside SUMO's own step;
-2. nominal: the env under act-only-on-faults with no faults (CAVs on SUMO's car-following, lights
-   on their programmes: the binary's traffic) against the binary;
+2. nominal: the env with ``control.actions = "never"`` and no faults (CAVs on SUMO's car-following,
+   lights on their programmes: the binary's traffic) against the binary;
 3. reset: ``env.reset()`` against libsumo's ``load()`` of the same files + 1 step (and + the
    warm-up steps, which the env's reset also simulates);
 4. faults: the env with its default fault schedule against no faults (same seeds and actions),
@@ -33,7 +33,7 @@ from mixedautonomy_env.networks import sumo_version
 from mixedautonomy_env.simulation import write_edge_data_request
 
 LARGEST = ("figure_eight_2", "merge_2", "grid_1", "bottleneck_2")
-NOMINAL = {"faults": [], "control": {"act_only_on_faults": True}}
+NOMINAL = {"faults": [], "control": {"actions": "never"}}
 
 
 def binary_run(env: ma.MixedAutonomyEnv, seed: int) -> tuple[float, int, int]:

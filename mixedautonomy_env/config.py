@@ -130,7 +130,9 @@ class Control:
     """What the agents control and within which bounds."""
 
     cav_slots: int = 0  # fixed number of CAV agents; extra CAVs drive as humans
-    act_only_on_faults: bool = False  # apply agents' actions only while a recovery window is open
+    # when agents' actions apply: "always"; "on_faults", only while a recovery window is open; "never",
+    # the no-recovery reference (CAVs on SUMO's car-following, lights on their own programme)
+    actions: Literal["always", "on_faults", "never"] = "always"
     max_accel: float = 3.0  # m/s^2, upper action bound
     max_decel: float = 3.0  # m/s^2, lower action bound is -max_decel
     yellow_time: float = 3.0  # s, a switching light shows yellow this long (Flow's switch_time)

@@ -18,7 +18,7 @@ from mixedautonomy_env.metrics import EXTRA, METRICS
 def run_demo(scenario: str, seed: int, stall_at: float, horizon: int | None) -> dict[str, float]:
     """Run one episode with one stall at ``stall_at`` s; print its fault log and return its metrics."""
     overrides = {"faults": [{"kind": "stall", "start": stall_at, "duration": 30.0}],
-                 "control": {"act_only_on_faults": True}}
+                 "control": {"actions": "never"}}
     if horizon:
         overrides["horizon"] = horizon
     env = ma.parallel_env(scenario, **overrides)

@@ -101,7 +101,7 @@ class MixedAutonomyEnv(ParallelEnv):
         # simulated time (s) when the episode starts (after one insertion step and the warm-up) and ends
         self._episode_start = cfg.sim_step + cfg.warmup_steps * cfg.step_length
         self._episode_end = self._episode_start + cfg.horizon * cfg.step_length
-        self._gated = cfg.control.act_only_on_faults
+        self._actions = cfg.control.actions
         self._injectors = Injectors(cfg, spec, self._demand.modes)
         self._recovery = RecoveryTracker(cfg.recovery, cfg.step_length)
         self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class))
@@ -141,7 +141,7 @@ class MixedAutonomyEnv(ParallelEnv):
             part.reset()
         self._injectors.reset(np.random.default_rng(fault_seed))
         self.fault_log = []
-        self._lights_held = not self._gated
+        self._lights_held = self._actions == "always"
         first = StepRequest(light_states=self._lights.initial_states() if self._lights_held else {}, substeps=1)
         snap = self._sim.step(first)
         self._check_inserted(snap)
@@ -153,7 +153,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._mean_speed = float(snap.speed.mean()) if len(snap.speed) else 0.0
         self.agents = list(self.possible_agents)
         rows = self._update_slots(snap)
-        infos = {a: self._agent_info(a, rows, {}, not self._gated, ()) for a in self.agents}
+        infos = {a: self._agent_info(a, rows, {}, self._actions == "always", ()) for a in self.agents}
         return self._observe(snap, rows), infos
 
     def step(self, actions: Mapping[str, Any]):
@@ -162,7 +162,7 @@ class MixedAutonomyEnv(ParallelEnv):
             raise RuntimeError("step() called with no episode running; call reset() first")
         accel, switch = self._parse_actions(actions)
         cfg, dt = self.config, self.config.step_length
-        under_control = not self._gated or self._recovery.open
+        under_control = self._actions == "always" or (self._actions == "on_faults" and self._recovery.open)
         faults = self._injectors.plan(self._t * dt, self._snap, self._sim)
         if not under_control:
             accel = {}
@@ -248,7 +248,8 @@ class MixedAutonomyEnv(ParallelEnv):
         return self._state_fn(self._sim.vehicles())
 
     def render(self) -> np.ndarray | None:
-        """A top-down RGB image (H, W, 3) uint8 of the current state when render_mode='rgb_array'."""
+        """A top-down RGB image (H, W, 3) uint8 of the current state when render_mode='rgb_array'; a red
+        border marks an open recovery window."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
@@ -258,7 +259,8 @@ class MixedAutonomyEnv(ParallelEnv):
 
         if self._renderer is None:
             self._renderer = Renderer(self._sim.lane_shapes(), self._info)
-        return self._renderer.draw(self._sim.positions(), self._snap.light_state)
+        border = (230, 40, 40) if self._recovery.open else None  # a red frame while a fault window is open
+        return self._renderer.draw(self._sim.positions(), self._snap.light_state, border)
 
     def close(self) -> None:
         if self._sim is not None:

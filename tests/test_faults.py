@@ -10,7 +10,7 @@ import pytest
 import mixedautonomy_env as ma
 from mixedautonomy_env.config import ConfigError
 
-GATED = {"control": {"act_only_on_faults": True}}
+GATED = {"control": {"actions": "on_faults"}}
 
 
 def run(env, seed=0, policy=None):

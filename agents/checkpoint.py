@@ -1,0 +1,70 @@
+"""Checkpoints: written atomically, loaded with ``torch.load(weights_only=True)``, checked on load."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from agents.models import ModelConfig, RecoveryActor
+
+FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, unreadable or does not fit what it is used for."""
+
+
+def save_checkpoint(path: Path, *, algo: str, scenario: str, family: str, model: ModelConfig,
+                    action_bounds: tuple[float, float], actor: torch.nn.Module, critic: torch.nn.Module,
+                    optimizer: torch.optim.Optimizer | None, frames: int, train: dict[str, Any]) -> None:
+    """Write a checkpoint so that a crash during the write never leaves a broken file behind."""
+    state = {
+        "format": FORMAT, "algo": algo, "scenario": scenario, "family": family,
+        "model": dataclasses.asdict(model), "action_bounds": list(action_bounds), "frames": frames,
+        "train": train, "actor": actor.state_dict(), "critic": critic.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name, dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_checkpoint(path: str | Path, *, algo: str | None = None, family: str | None = None) -> dict[str, Any]:
+    """Read a checkpoint; ``algo``/``family`` (when given) must match what it was trained with."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a mixedautonomy checkpoint (format {FORMAT})")
+    if algo is not None and state["algo"] != algo:
+        raise CheckpointError(f"{path} was trained with --algo {state['algo']}, not {algo}")
+    if family is not None and state["family"] != family:
+        raise CheckpointError(f"{path} was trained on the {state['family']} family ({state['scenario']}); "
+                              f"it cannot drive a {family} scenario")
+    return state
+
+
+def actor_from_checkpoint(state: dict[str, Any]) -> RecoveryActor:
+    """The trained actor network (eval mode) of a loaded checkpoint."""
+    net = RecoveryActor(ModelConfig(**state["model"]))
+    prefix = "module.0.module.net."  # ProbabilisticActor -> TensorDictModule(ActorParams) -> net
+    weights = {k[len(prefix):]: v for k, v in state["actor"].items() if k.startswith(prefix)}
+    if not weights:
+        raise CheckpointError("the checkpoint holds no actor weights")
+    net.load_state_dict(weights)
+    return net.eval()

@@ -1,0 +1,121 @@
+"""The recovery controller's networks: agent tokens, the attention encoder, per-kind heads.
+
+Every agent is a token: its observation goes through a per-kind linear layer (CAVs and lights have
+different feature sizes) plus a learned kind embedding. ``ppo-attn`` runs the paper's Algorithm 1
+over the tokens (dense -> memory -> Q/K/V attention with a key padding mask for empty CAV slots and
+a learned memory token that is never masked -> residual + LayerNorm -> feed-forward -> residual +
+LayerNorm); ``ppo`` (the baseline) is the same network with the attention block removed: the same
+per-agent layers with shared weights and nothing shared across agents. Heads: CAV acceleration
+(TanhNormal location and scale), light keep/switch (logits), and a centralized value from the
+pooled tokens (the memory token for attention, the mean over present tokens for the baseline).
+Nothing depends on the number of agents, so one network runs on every variant of a family.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+KINDS = ("cav", "tl")
+FEATURES = {"cav": 9, "tl": 11}  # mixedautonomy_env.observations.CAV_FEATURES / LIGHT_FEATURES
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Network sizes."""
+
+    dim: int = 64  # token width
+    heads: int = 4  # attention heads
+    ff_dim: int = 128  # feed-forward width
+    hidden: int = 64  # head hidden width
+    attention: bool = True  # False gives the ppo baseline
+
+
+def presence(kind: str, obs: torch.Tensor) -> torch.Tensor:
+    """Which tokens are real: CAV slots carry a ``present`` flag last; lights always exist."""
+    if kind == "cav":
+        return obs[..., -1] > 0.5
+    return torch.ones(obs.shape[:-1], dtype=torch.bool, device=obs.device)
+
+
+class Encoder(nn.Module):
+    """Tokens of all agents -> contextual token features and one pooled feature.
+
+    ``forward(cav_obs, tl_obs)`` takes [B, Nc, 9] and [B, Nt, 11] (either may have 0 agents) and
+    returns (cav tokens [B, Nc, dim], light tokens [B, Nt, dim], pooled [B, dim]).
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.dim
+        self.embed = nn.ModuleDict({k: nn.Linear(FEATURES[k], d) for k in KINDS})
+        self.kind = nn.ParameterDict({k: nn.Parameter(torch.zeros(d)) for k in KINDS})
+        self.dense = nn.Sequential(nn.Tanh(), nn.Linear(d, d), nn.Tanh())
+        if cfg.attention:
+            self.memory = nn.Parameter(torch.randn(1, 1, d) * 0.1)  # the never-masked learned token
+            self.attn = nn.MultiheadAttention(d, cfg.heads, batch_first=True)
+            self.norm1 = nn.LayerNorm(d)
+        self.ff = nn.Sequential(nn.Linear(d, cfg.ff_dim), nn.Tanh(), nn.Linear(cfg.ff_dim, d))
+        self.norm2 = nn.LayerNorm(d)
+
+    def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor):
+        n_cav = cav_obs.shape[-2]
+        tokens = torch.cat([self.embed["cav"](cav_obs) + self.kind["cav"],
+                            self.embed["tl"](tl_obs) + self.kind["tl"]], dim=-2)
+        present = torch.cat([presence("cav", cav_obs), presence("tl", tl_obs)], dim=-1)
+        hidden = self.dense(tokens)
+        if self.cfg.attention:
+            memory_token = self.memory.expand(hidden.shape[0], 1, -1)
+            memory = torch.cat([memory_token, hidden], dim=1)
+            keep = torch.cat([torch.ones_like(present[:, :1]), present], dim=1)
+            query = torch.cat([memory_token, hidden], dim=1)
+            context, _ = self.attn(query, memory, memory, key_padding_mask=~keep, need_weights=False)
+            context = self.norm1(context + query)
+        else:
+            context = hidden
+        out = self.norm2(self.ff(context) + context)
+        if self.cfg.attention:
+            pooled, out = out[:, 0], out[:, 1:]
+        else:
+            weight = present.unsqueeze(-1).to(out.dtype)
+            pooled = (out * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+        return out[:, :n_cav], out[:, n_cav:], pooled
+
+
+class RecoveryActor(nn.Module):
+    """Encoder + one head per agent kind. Returns the distribution parameters of each kind."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.encoder = Encoder(cfg)
+        h = cfg.hidden
+        self.cav_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, 2))
+        self.tl_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, 2))
+
+    def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor):
+        """(cav loc [B, Nc, 1], cav scale [B, Nc, 1], light logits [B, Nt, 2])."""
+        cav, tl, _ = self.encoder(cav_obs, tl_obs)
+        loc, raw_scale = self.cav_head(cav).chunk(2, dim=-1)
+        scale = nn.functional.softplus(raw_scale) + 1e-3
+        return loc, scale, self.tl_head(tl)
+
+
+class RecoveryCritic(nn.Module):
+    """Encoder + a centralized value head on the pooled feature: the team's state value [B, 1]."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.encoder = Encoder(cfg)
+        self.head = nn.Sequential(nn.Linear(cfg.dim, cfg.hidden), nn.Tanh(), nn.Linear(cfg.hidden, 1))
+
+    def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encoder(cav_obs, tl_obs)[2])
+
+
+def flatten_batch(x: torch.Tensor, features: int) -> tuple[torch.Tensor, torch.Size]:
+    """[*B, N, F] -> [prod(B), N, F], and the leading shape to restore."""
+    lead = x.shape[:-2]
+    return x.reshape(-1, x.shape[-2], features), lead

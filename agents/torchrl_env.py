@@ -1,0 +1,72 @@
+"""The env as a TorchRL env: TorchRL's ``PettingZooWrapper`` with a vectorised step.
+
+``PettingZooWrapper`` writes every agent's observation, reward, flags and infos one tensor at a
+time, about 0.3 ms per agent per step - more than SUMO's own step in most scenarios. Every agent of
+a mixedautonomy env lives for the whole episode, so :class:`FastPettingZooWrapper` stacks each
+group once per step instead; specs, keys, reset and done handling are PettingZooWrapper's own, and
+the produced tensordicts are identical (checked in the tests).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import set_composite_lp_aggregate
+from torchrl.envs import PettingZooWrapper, RewardSum, TransformedEnv
+
+import mixedautonomy_env as ma
+from mixedautonomy_env.wrappers import NumericInfoWrapper
+
+
+class FastPettingZooWrapper(PettingZooWrapper):
+    """``PettingZooWrapper`` for parallel envs whose agents are all alive until the episode ends."""
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not self.parallel or self.use_mask or any(self.has_action_mask.values()):
+            return super()._step(tensordict)
+        actions: dict[str, Any] = {}
+        for group, agents in self.group_map.items():
+            group_actions = tensordict.get((group, "action")).detach().cpu().numpy()
+            actions.update(zip(agents, group_actions))
+        obs, rewards, terminated, truncated, infos = self._env.step(actions)
+        out = self.cached_step_output_zero.clone()
+        dev = self.device
+        for group, agents in self.group_map.items():
+            spec = self.observation_spec[group, "observation"]
+            out.set((group, "observation"), torch.as_tensor(np.stack([obs[a] for a in agents]), dtype=spec.dtype,
+                                                            device=dev))
+            out.set((group, "reward"), torch.tensor([[rewards[a]] for a in agents], dtype=torch.float32, device=dev))
+            term = torch.tensor([[terminated[a]] for a in agents], dtype=torch.bool, device=dev)
+            trunc = torch.tensor([[truncated[a]] for a in agents], dtype=torch.bool, device=dev)
+            out.set((group, "terminated"), term)
+            out.set((group, "truncated"), trunc)
+            out.set((group, "done"), term | trunc)
+            info = out.get((group, "info"), None)
+            if info is not None:
+                for key in list(info.keys()):
+                    info.set(key, torch.tensor([infos[a][key] for a in agents], dtype=info.get(key).dtype,
+                                               device=dev))
+        done, term, trunc = self._aggregate_done(out, use_any=self.done_on_any)
+        out.set("done", done)
+        out.set("terminated", term)
+        out.set("truncated", trunc)
+        if self.return_state:
+            out.set("state", self.observation_spec["state"].encode(self.state()))
+        return out
+
+
+def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True) -> TransformedEnv:
+    """A scenario as a TorchRL env (numeric infos, episode returns per group).
+
+    It also switches on tensordict's composite log-probability aggregation in the calling process:
+    the controller's log-probability is one sum over all agents, and TorchRL's collector workers
+    build their copy of the policy right after calling this.
+    """
+    set_composite_lp_aggregate(True).set()
+    wrapper = FastPettingZooWrapper if fast else PettingZooWrapper
+    base = wrapper(env=NumericInfoWrapper(ma.parallel_env(scenario, **overrides)), return_state=False)
+    keys = [(g, "reward") for g in base.group_map]
+    return TransformedEnv(base, RewardSum(in_keys=keys, out_keys=[(g, "episode_reward") for g, _ in keys]))
