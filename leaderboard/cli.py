@@ -1,0 +1,98 @@
+"""pz-leaderboard: score submissions, score the references, show and render the leaderboard.
+
+    pz-leaderboard score SUBMISSION_DIR [--split dev|test|unseen] [--workers N]
+    pz-leaderboard baselines [--split ...] [--workers N] [--only none ppo ppo-attn]
+    pz-leaderboard show [--split dev]
+    pz-leaderboard render --out DIR [--splits dev unseen]
+    pz-leaderboard validate SUBMISSION_DIR
+
+Common options: ``--db FILE`` (default leaderboard.sqlite), ``--suite FILE`` (default
+configs/leaderboard/suite.toml), ``--test-seeds FILE`` (or $MIXEDAUTONOMY_TEST_SEEDS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from leaderboard import board, scoring, store
+from leaderboard.submission import SubmissionError, load_submission
+from leaderboard.suite import SPLITS, load_suite, read_test_seeds
+from mixedautonomy_env.config import ConfigError
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--db", type=Path, default=Path("leaderboard.sqlite"))
+    p.add_argument("--suite", type=Path)
+    p.add_argument("--test-seeds", type=Path)
+
+
+def parser() -> argparse.ArgumentParser:
+    top = argparse.ArgumentParser(prog="pz-leaderboard", description="The mixedautonomy leaderboard.")
+    sub = top.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("score", help="score a submission folder")
+    p.add_argument("submission", type=Path)
+    p.add_argument("--split", choices=SPLITS, default="dev")
+    p.add_argument("--workers", type=int, default=1)
+    _common(p)
+    p = sub.add_parser("baselines", help="score the references (no recovery, ppo, ppo-attn)")
+    p.add_argument("--split", choices=SPLITS, default="dev")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--only", nargs="+", default=())
+    _common(p)
+    p = sub.add_parser("show", help="print the ranked table")
+    p.add_argument("--split", choices=SPLITS, default="dev")
+    _common(p)
+    p = sub.add_parser("render", help="write leaderboard.md, index.html and plots")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--splits", nargs="+", choices=SPLITS, default=["dev", "unseen"])
+    _common(p)
+    p = sub.add_parser("validate", help="check a submission's manifest and files")
+    p.add_argument("submission", type=Path)
+    return top
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
+    try:
+        _dispatch(args)
+    except (ConfigError, SubmissionError) as exc:
+        print(f"pz-leaderboard: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from exc
+
+
+def _dispatch(args: argparse.Namespace) -> None:
+    if args.command == "validate":
+        sub = load_submission(args.submission)
+        print(f"{sub.name}: valid {sub.kind} submission ({', '.join(sub.families())})")
+        return
+    suite = load_suite(args.suite)
+    seeds = read_test_seeds(args.test_seeds) or None
+    if args.command == "score":
+        run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
+                            test_seeds=seeds)
+        _report(args.db, run)
+    elif args.command == "baselines":
+        for name, run in scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
+                                                  test_seeds=seeds, only=tuple(args.only)).items():
+            _report(args.db, run)
+            del name
+    elif args.command == "show":
+        conn = store.connect(args.db)
+        print(board.text_table(board.standings(conn, suite, args.split)))
+    else:
+        conn = store.connect(args.db)
+        for path in board.render(conn, suite, tuple(args.splits), args.out):
+            print(path)
+
+
+def _report(db: Path, run_id: int) -> None:
+    conn = store.connect(db)
+    name, status, reason = conn.execute("SELECT name, status, reason FROM runs WHERE id = ?", (run_id,)).fetchone()
+    n = conn.execute("SELECT COUNT(*) FROM episodes WHERE run_id = ?", (run_id,)).fetchone()[0]
+    print(f"run {run_id}: {name} {status}, {n} episodes" + (f" - {reason}" if reason else ""))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""Submissions: a folder with ``submission.toml`` and either exported policies or a Python entry point.
+
+``submission.toml``::
+
+    name = "my-controller"                 # required, short and unique
+    authors = ["Ada Lovelace"]             # required, at least one
+    contact = "ada@example.org"            # required
+    description = "what it does"           # required
+    algorithm = "ppo-attn"                 # required, free text
+    policy = "policy.pt2"                  # a torch.export program for every family, or a table
+                                           #   [policy] figure_eight = "f8.pt2", grid = "grid.pt2", ...
+    # entry_point = "my_policy:make_policy"  # instead of policy: Python, run in the sandbox
+
+Everything is checked before scoring starts; :class:`SubmissionError` lists every problem found.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from mixedautonomy_env.config import FAMILIES
+
+REQUIRED = {"name": str, "authors": list, "contact": str, "description": str, "algorithm": str}
+OPTIONAL = {"policy": (str, dict), "entry_point": str}
+
+
+class SubmissionError(ValueError):
+    """A submission is malformed; ``problems`` lists what is wrong."""
+
+    def __init__(self, folder: Path, problems: list[str]) -> None:
+        self.problems = problems
+        super().__init__(f"submission {folder} is not valid:\n  - " + "\n  - ".join(problems))
+
+
+@dataclass(frozen=True)
+class Submission:
+    """A validated submission."""
+
+    folder: Path
+    name: str
+    authors: tuple[str, ...]
+    contact: str
+    description: str
+    algorithm: str
+    kind: str  # "export" or "python"
+    policies: dict[str, str]  # family -> exported program file (kind "export")
+    entry_point: str = ""  # "module:function" (kind "python")
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 over every file of the submission (names and contents)."""
+        return folder_digest(self.folder)
+
+    def families(self) -> tuple[str, ...]:
+        return tuple(self.policies) if self.kind == "export" else FAMILIES
+
+
+def folder_digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+        h.update(str(path.relative_to(folder)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def load_submission(folder: str | Path) -> Submission:
+    """Read and check a submission folder's manifest and files (not yet the policy itself)."""
+    folder = Path(folder)
+    manifest = folder / "submission.toml"
+    if not folder.is_dir():
+        raise SubmissionError(folder, [f"{folder} is not a folder"])
+    if not manifest.is_file():
+        raise SubmissionError(folder, ["submission.toml is missing"])
+    try:
+        data = tomllib.loads(manifest.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SubmissionError(folder, [f"submission.toml is not valid TOML: {exc}"]) from exc
+    problems = []
+    for key, kind in REQUIRED.items():
+        if key not in data:
+            problems.append(f"missing field {key!r}")
+        elif not isinstance(data[key], kind) or (kind is str and not data[key].strip()):
+            problems.append(f"field {key!r} must be a non-empty {kind.__name__}, got {type(data[key]).__name__}")
+    if isinstance(data.get("authors"), list) and (not data["authors"] or not all(
+            isinstance(a, str) and a.strip() for a in data["authors"])):
+        problems.append("field 'authors' must list at least one name (strings)")
+    for key in sorted(set(data) - set(REQUIRED) - set(OPTIONAL)):
+        problems.append(f"unknown field {key!r}; allowed: {', '.join([*REQUIRED, *OPTIONAL])}")
+    has_policy, has_entry = "policy" in data, "entry_point" in data
+    if has_policy == has_entry:
+        problems.append("give exactly one of 'policy' (exported programs) and 'entry_point' (Python)")
+    policies: dict[str, str] = {}
+    if has_policy:
+        policies, more = _policies(folder, data["policy"])
+        problems += more
+    entry = data.get("entry_point", "")
+    if has_entry:
+        problems += _entry_problems(folder, entry)
+    if problems:
+        raise SubmissionError(folder, problems)
+    return Submission(folder, data["name"].strip(), tuple(data["authors"]), data["contact"], data["description"],
+                      data["algorithm"], "export" if has_policy else "python", policies, entry)
+
+
+def _policies(folder: Path, value) -> tuple[dict[str, str], list[str]]:
+    if isinstance(value, str):
+        mapping = dict.fromkeys(FAMILIES, value)
+    elif isinstance(value, dict):
+        mapping = value
+    else:
+        return {}, [f"field 'policy' must be a file name or a table of family = file, got {type(value).__name__}"]
+    problems = []
+    for family, name in mapping.items():
+        if family not in FAMILIES:
+            problems.append(f"policy table: unknown family {family!r}; families: {', '.join(FAMILIES)}")
+        elif not isinstance(name, str) or not (folder / name).is_file():
+            problems.append(f"policy file {name!r} (family {family}) is missing")
+    return {f: n for f, n in mapping.items() if f in FAMILIES}, problems
+
+
+def _entry_problems(folder: Path, entry: object) -> list[str]:
+    if not isinstance(entry, str) or entry.count(":") != 1 or not all(entry.split(":")):
+        return [f"entry_point must look like 'module:function', got {entry!r}"]
+    module = entry.split(":")[0]
+    candidates = [folder / (module.replace(".", "/") + ".py"), folder / module.replace(".", "/") / "__init__.py"]
+    if not any(c.is_file() for c in candidates):
+        return [f"entry_point module {module!r} has no file {candidates[0].name} in the submission"]
+    return []

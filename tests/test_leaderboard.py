@@ -1,0 +1,199 @@
+"""The leaderboard with real scoring on a reduced suite: valid and broken submissions, the database,
+determinism, statistics with known answers, and the rendered page."""
+
+from __future__ import annotations
+
+import sqlite3
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from leaderboard import board, scoring, store
+from leaderboard.stats import composite, iqm, probability_of_improvement, stratified_bootstrap
+from leaderboard.submission import SubmissionError, load_submission
+from leaderboard.suite import load_suite, read_test_seeds
+from mixedautonomy_env.config import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
+SUITE = load_suite(Path(__file__).parent / "data" / "suite_small.toml")
+HEURISTIC = ROOT / "leaderboard" / "examples" / "heuristic"
+
+MANIFEST = """name = "{name}"
+authors = ["Test Author"]
+contact = "t@example.org"
+description = "test entry"
+algorithm = "test"
+{policy}
+"""
+
+
+def python_submission(folder: Path, name: str, act_body: str, extra: str = "") -> Path:
+    folder.mkdir(parents=True)
+    (folder / "submission.toml").write_text(MANIFEST.format(name=name, policy='entry_point = "pol:make_policy"'))
+    body = textwrap.indent(textwrap.dedent(act_body), " " * 8)
+    code = (f"import numpy as np\n{extra}\n\nclass P:\n    def act(self, observations, present):\n{body}\n\n"
+            "def make_policy(spec):\n    return P()\n")
+    (folder / "pol.py").write_text(code)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("lb") / "board.sqlite"
+    scoring.score_references(suite=SUITE, db=path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> Path:
+    """An exported-policy submission: a tiny pz-train run on figure_eight_1 and grid_0."""
+    from agents.train import main as train
+
+    out = tmp_path_factory.mktemp("exported")
+    cfg = out / "tiny.toml"
+    cfg.write_text("frames_per_batch = 300\nepochs = 1\neval_episodes = 1\n[model]\ndim = 16\nheads = 2\n"
+                   "ff_dim = 16\nhidden = 16\n")
+    for sid in ("figure_eight_1", "grid_0"):
+        train(["--algo", "ppo-attn", "--scenario", sid, "--frames", "300", "--out", str(out / sid),
+               "--config", str(cfg), "--quiet"])
+    sub = out / "submission"
+    sub.mkdir()
+    for sid, family in (("figure_eight_1", "figure_eight"), ("grid_0", "grid")):
+        (sub / f"{family}.pt2").write_bytes((out / sid / "policy.pt2").read_bytes())
+    (sub / "submission.toml").write_text(MANIFEST.format(
+        name="tiny-attn", policy='[policy]\nfigure_eight = "figure_eight.pt2"\ngrid = "grid.pt2"'))
+    return sub
+
+
+def run_row(db: Path, run_id: int) -> tuple[str, str | None, int]:
+    conn = sqlite3.connect(db)
+    status, reason = conn.execute("SELECT status, reason FROM runs WHERE id = ?", (run_id,)).fetchone()
+    n = conn.execute("SELECT COUNT(*) FROM episodes WHERE run_id = ?", (run_id,)).fetchone()[0]
+    return status, reason, n
+
+
+def test_valid_exported_and_python_submissions_score_and_rank(db, exported):
+    exp_run = scoring.score(exported, suite=SUITE, db=db, workers=2)
+    py_run = scoring.score(HEURISTIC, suite=SUITE, db=db)
+    for run in (exp_run, py_run):
+        status, reason, n = run_row(db, run)
+        assert (status, reason, n) == ("complete", None, 4)
+    table = board.standings(store.connect(db), SUITE, "dev")
+    names = [e["name"] for e in table["entries"]]
+    assert {"tiny-attn", "heuristic-example", "none", "ppo"} <= set(names)
+    iqms = [e["iqm"] for e in table["entries"]]
+    assert iqms == sorted(iqms, reverse=True), "ranked by IQM"
+    none = next(e for e in table["entries"] if e["name"] == "none")
+    assert none["iqm"] == pytest.approx(0.0, abs=0.5) and none["p_vs_none"] == pytest.approx(0.5)
+
+
+def test_same_submission_twice_same_numbers(db):
+    a = scoring.score(HEURISTIC, suite=SUITE, db=db)
+    b = scoring.score(HEURISTIC, suite=SUITE, db=db)
+    conn = store.connect(db)
+    rows = [[(r["scenario"], r["seed"], r["composite"], r["mean_speed_kmh"], r["crashes"])
+             for r in store.episodes(conn, run)] for run in (a, b)]
+    assert rows[0] == rows[1] and len(rows[0]) == 4
+
+
+BROKEN = {
+    "wrong_shape": ("return {a: [0.1, 0.2] for a in observations}", "", "must have shape (1,)"),
+    "nan_action": ("return {a: float('nan') for a in observations}", "", "must be finite"),
+    "raises": ("raise RuntimeError('boom in act')", "", "RuntimeError: boom in act"),
+    "endless": ("while True:\n    pass", "", "took longer than 5 s"),
+    "memory_hog": ("blob = bytearray(8 * 1024**3)\nreturn {}", "", "MemoryError"),
+    "network": ("import socket\nsocket.create_connection(('127.0.0.1', 9))\nreturn {}", "",
+                "Network is unreachable|network access is disabled"),
+    "wrong_agent": ("return {'cav_99': 0.0}", "", "unknown agent 'cav_99'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_broken_submissions_are_recorded_failures(case, db, tmp_path):
+    body, extra, reason = BROKEN[case]
+    conn = store.connect(db)
+    before = conn.execute("SELECT id, status FROM runs ORDER BY id").fetchall()
+    episodes_before = conn.execute("SELECT COUNT(*) FROM episodes").fetchone()[0]
+    run = scoring.score(python_submission(tmp_path / case, case, body, extra), suite=SUITE, db=db)
+    status, why, _ = run_row(db, run)
+    assert status == "failed"
+    assert any(part in why for part in reason.split("|")), why
+    after = conn.execute("SELECT id, status FROM runs ORDER BY id").fetchall()
+    assert after[:len(before)] == before, "earlier runs are untouched"
+    assert conn.execute("SELECT COUNT(*) FROM episodes").fetchone()[0] >= episodes_before
+
+
+@pytest.mark.parametrize("setup, reason", [
+    (lambda d: None, "submission.toml is missing"),
+    (lambda d: (d / "submission.toml").write_text("name = [unclosed"), "not valid TOML"),
+    (lambda d: (d / "submission.toml").write_text(MANIFEST.format(name="x", policy='policy = "nope.pt2"')),
+     "policy file 'nope.pt2' (family bottleneck) is missing"),
+    (lambda d: (d / "submission.toml").write_text('name = "x"\npolicy = "p.pt2"\ncolour = "red"\n'),
+     "missing field 'authors'"),
+])
+def test_malformed_submissions_are_recorded_failures(setup, reason, db, tmp_path):
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    setup(folder)
+    run = scoring.score(folder, suite=SUITE, db=db)
+    status, why, n = run_row(db, run)
+    assert status == "failed" and reason in why and n == 0
+    with pytest.raises(SubmissionError, match="is not valid"):
+        load_submission(folder)
+
+
+def test_manifest_checks_report_every_problem(tmp_path):
+    (tmp_path / "submission.toml").write_text('name = ""\nauthors = "me"\ncolour = "red"\nentry_point = "nomodule"\n')
+    with pytest.raises(SubmissionError) as err:
+        load_submission(tmp_path)
+    text = str(err.value)
+    for part in ("'name' must be a non-empty str", "'authors' must be a non-empty list", "unknown field 'colour'",
+                 "missing field 'contact'", "entry_point must look like 'module:function'"):
+        assert part in text
+
+
+def test_bootstrap_against_known_answers():
+    constant = {"a": np.full(20, 0.7), "b": np.full(30, 0.7)}
+    assert stratified_bootstrap(constant, iqm, reps=200) == pytest.approx((0.7, 0.7, 0.7))
+    rng = np.random.default_rng(1)
+    sample = rng.normal(3.0, 2.0, 400)
+    point, lo, hi = stratified_bootstrap({"t": sample}, np.mean, reps=4000, seed=2)
+    half = 1.96 * sample.std(ddof=1) / np.sqrt(len(sample))  # the normal-theory 95% interval of the mean
+    assert point == pytest.approx(sample.mean())
+    assert lo == pytest.approx(sample.mean() - half, abs=0.05) and hi == pytest.approx(sample.mean() + half, abs=0.05)
+    assert iqm(np.arange(8.0)) == pytest.approx(np.mean([2, 3, 4, 5]))
+    assert probability_of_improvement({"s": np.array([2.0, 3.0])}, {"s": np.array([1.0, 3.0])}) == pytest.approx(
+        (1 + 1 + 0 + 0.5) / 4)
+
+
+def test_composite_by_hand():
+    m = {"mean_speed_kmh": 30.0, "crashes": 2, "ttr_s": 40.0, "nsr": 1, "unrecovered": 1}
+    assert composite(m) == pytest.approx(30 - 10 - 2 + 5)
+    assert composite({**m, "ttr_s": None, "nsr": 0, "unrecovered": 0}) == pytest.approx(30 - 10 + 10)
+
+
+def test_rendered_page_contains_every_entry(db, tmp_path):
+    conn = store.connect(db)
+    files = board.render(conn, SUITE, ("dev",), tmp_path / "site")
+    page = (tmp_path / "site" / "index.html").read_text()
+    md = (tmp_path / "site" / "leaderboard.md").read_text()
+    for run in store.latest_runs(conn, "dev", SUITE.version):
+        assert run["name"] in page and run["name"] in md
+    assert any(f.suffix == ".png" for f in files) and all(f.exists() for f in files)
+
+
+def test_splits_seeds_and_versions(tmp_path, monkeypatch, db):
+    assert SUITE.scenarios("unseen") == ("figure_eight_unseen",) and SUITE.seeds("dev") == (1, 2)
+    monkeypatch.delenv("MIXEDAUTONOMY_TEST_SEEDS", raising=False)
+    with pytest.raises(ConfigError, match="held-out seeds"):
+        SUITE.seeds("test")
+    (tmp_path / "seeds.txt").write_text("7, 8\n9")
+    assert read_test_seeds(tmp_path / "seeds.txt") == (7, 8, 9)
+    monkeypatch.setenv("MIXEDAUTONOMY_TEST_SEEDS", "11,12")
+    assert SUITE.seeds("test") == (11, 12)
+    other = type(SUITE)(**{**SUITE.__dict__, "version": "test-2"})
+    assert board.standings(store.connect(db), other, "dev")["entries"] == [], "versions never mix"
+    with pytest.raises(ConfigError, match="unknown split"):
+        SUITE.scenarios("final")
