@@ -29,11 +29,11 @@ class SlotTanhNormal(TanhNormal):
     def log_prob(self, value):
         return super().log_prob(value) * self.present
 
-    def sample_and_log_prob(self, sample_shape=torch.Size()):
+    def sample_and_log_prob(self, sample_shape=()):
         value, log_prob = super().sample_and_log_prob(sample_shape)
         return value, log_prob * self.present
 
-    def rsample_and_log_prob(self, sample_shape=torch.Size()):
+    def rsample_and_log_prob(self, sample_shape=()):
         value, log_prob = super().rsample_and_log_prob(sample_shape)
         return value, log_prob * self.present
 

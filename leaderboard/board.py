@@ -48,7 +48,8 @@ def standings(conn: sqlite3.Connection, suite: Suite, split: str) -> dict[str, A
         entry = {**r, "iqm": point, "ci": (lo, hi), "episodes": len(rows),
                  "per_scenario": {k: float(v.mean()) for k, v in scores.items()}}
         for ref in ("none", "ppo"):
-            entry[f"p_vs_{ref}"] = probability_of_improvement(scores, norm[refs[ref]["id"]]) if ref in refs else math.nan
+            other = norm[refs[ref]["id"]] if ref in refs else None
+            entry[f"p_vs_{ref}"] = probability_of_improvement(scores, other) if other is not None else math.nan
         for m in RAW:
             values = [row[m] for row in rows if row.get(m) is not None]
             entry[m] = float(np.mean(values)) if values else math.nan

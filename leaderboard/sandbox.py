@@ -36,7 +36,7 @@ MAX_MESSAGE = 1 << 20  # bytes
 CLONE_NEWNET = 0x40000000
 
 
-class SandboxFailure(RuntimeError):
+class SandboxError(RuntimeError):
     """The submission broke a rule (raised, hung, died, answered nonsense); the message says how."""
 
 
@@ -71,7 +71,7 @@ class PolicyWorker:
                "state": state.tolist() if state is not None else None}
         actions = self._call(msg, self.step_seconds, "act()").get("actions")
         if not isinstance(actions, dict):
-            raise SandboxFailure(f"act() must return a dict of agent -> action, got {type(actions).__name__}")
+            raise SandboxError(f"act() must return a dict of agent -> action, got {type(actions).__name__}")
         return {str(agent): _action(agent, value) for agent, value in actions.items()}
 
     def _call(self, msg: dict, timeout: float, what: str) -> dict:
@@ -79,26 +79,27 @@ class PolicyWorker:
             self._out.send_bytes(json.dumps(msg).encode())
             ready = self._in.poll(timeout)
         except (BrokenPipeError, OSError) as exc:
-            raise SandboxFailure(f"the policy process died during {what}{self._exit_note()}") from exc
+            raise SandboxError(f"the policy process died during {what}{self._exit_note()}") from exc
         if not ready:
             self.close()
-            raise SandboxFailure(f"{what} took longer than {timeout:g} s (time limit)")
+            raise SandboxError(f"{what} took longer than {timeout:g} s (time limit)")
         try:
             reply = json.loads(self._in.recv_bytes(MAX_MESSAGE))
         except (EOFError, OSError) as exc:
-            raise SandboxFailure(f"the policy process died during {what}{self._exit_note()}") from exc
+            raise SandboxError(f"the policy process died during {what}{self._exit_note()}") from exc
         except ValueError as exc:
-            raise SandboxFailure(f"{what} answered something that is not JSON: {exc}") from exc
+            raise SandboxError(f"{what} answered something that is not JSON: {exc}") from exc
         if not isinstance(reply, dict) or not reply.get("ok"):
             error = reply.get("error") if isinstance(reply, dict) else reply
-            raise SandboxFailure(f"{what} failed: {error}")
+            raise SandboxError(f"{what} failed: {error}")
         return reply
 
     def _exit_note(self) -> str:
         with contextlib.suppress(subprocess.TimeoutExpired):
             code = self._proc.wait(timeout=2)
-            err = self._proc.stderr.read().decode(errors="replace").strip().splitlines()[-1:] if self._proc.stderr else []
-            cause = "killed by signal %d" % -code if code < 0 else f"exit code {code}"
+            lines = self._proc.stderr.read().decode(errors="replace").strip().splitlines() if self._proc.stderr else []
+            err = lines[-1:]
+            cause = f"killed by signal {-code}" if code < 0 else f"exit code {code}"
             return f" ({cause}{': ' + err[0] if err else ''})"
         return ""
 
@@ -123,13 +124,13 @@ def _action(agent: str, value: Any) -> Any:
     """A JSON action -> what the env takes (float32 (1,) for CAVs, int for lights)."""
     if agent.startswith("tl_"):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SandboxFailure(f"action for {agent} must be an integer 0 or 1, got {value!r}")
+            raise SandboxError(f"action for {agent} must be an integer 0 or 1, got {value!r}")
         return value
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return np.array([value], np.float32)
     if isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         return np.array(value, np.float32)
-    raise SandboxFailure(f"action for {agent} must be a number (m/s^2), got {value!r}")
+    raise SandboxError(f"action for {agent} must be a number (m/s^2), got {value!r}")
 
 
 def _limits(memory_mb: int):

@@ -23,7 +23,7 @@ import numpy as np
 
 import mixedautonomy_env as ma
 from leaderboard import store
-from leaderboard.sandbox import PolicyWorker, SandboxFailure
+from leaderboard.sandbox import PolicyWorker, SandboxError
 from leaderboard.stats import composite
 from leaderboard.submission import Submission, SubmissionError, folder_digest, load_submission
 from leaderboard.suite import Suite, load_suite
@@ -77,7 +77,7 @@ def score_task(task: dict[str, Any]) -> dict[str, Any]:
             store.add_episode(conn, task["run_id"], sid, seed, composite(metrics), metrics)
             done += 1
         return {"scenario": sid, "status": "complete", "reason": None, "episodes": done}
-    except (SandboxFailure, ValueError, TypeError) as exc:  # the env rejects bad actions with these
+    except (SandboxError, ValueError, TypeError) as exc:  # the env rejects bad actions with these
         return {"scenario": sid, "status": "failed", "reason": f"{sid}: {exc}", "episodes": done}
     finally:
         if worker is not None:
@@ -100,7 +100,7 @@ def _episode(env: ma.MixedAutonomyEnv, worker: PolicyWorker | None, seed: int, l
             actions = worker.act(obs, present, env.state() if worker.wants_state else None)
             spent += time.perf_counter() - t0
             if spent > limit_s:
-                raise SandboxFailure(f"the policy used more than {limit_s:g} s in one episode (time limit)")
+                raise SandboxError(f"the policy used more than {limit_s:g} s in one episode (time limit)")
             _check_finite(actions)
         obs, _, _, _, infos = env.step(actions)
     return dict(next(iter(infos.values()))["episode"])
@@ -109,7 +109,7 @@ def _episode(env: ma.MixedAutonomyEnv, worker: PolicyWorker | None, seed: int, l
 def _check_finite(actions: dict[str, Any]) -> None:
     for agent, value in actions.items():
         if isinstance(value, np.ndarray) and not np.all(np.isfinite(value)):
-            raise SandboxFailure(f"act() returned {value.tolist()} for {agent}: actions must be finite numbers")
+            raise SandboxError(f"act() returned {value.tolist()} for {agent}: actions must be finite numbers")
 
 
 def score(folder: str | Path | None, *, suite: Suite | None = None, split: str = "dev", db: str | Path,

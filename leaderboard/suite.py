@@ -52,7 +52,8 @@ class Suite:
         held_out = test_seeds or read_test_seeds(None)
         if split == "test":
             if not held_out:
-                raise ConfigError(f"the test split needs held-out seeds: pass --test-seeds FILE or set {TEST_SEEDS_VAR}")
+                raise ConfigError("the test split needs held-out seeds: pass --test-seeds FILE or set "
+                                  f"{TEST_SEEDS_VAR}")
             return held_out
         if split == "unseen" and held_out:
             return held_out

@@ -195,3 +195,17 @@ def test_infos_carry_fault_fields_and_the_episode_summary(make_env):
     assert set(ma.metrics.METRICS) <= set(summary) and summary is env.last_episode
     assert "episode" not in infos[-2]["cav_3"]
     assert math.isnan(summary["throughput_efficiency"]), "a closed network has no inflow"
+
+
+def test_never_mode_is_the_no_recovery_reference(make_env):
+    faults = [{"kind": "stall", "start": 5.0, "duration": 60.0}]
+    env = make_env("grid_0", faults=faults, horizon=150, control={"actions": "never"})
+    infos = run(env, seed=1, policy=lambda e: {a: 1 for a in e.agents})  # switch requests everywhere
+    assert any(i["tl_0"]["fault_active"] for i in infos), "a window opens"
+    assert not any(i["tl_0"]["under_control"] for i in infos)
+    env.close()
+    reference = make_env("grid_0", faults=faults, horizon=150, control={"actions": "never"})
+    run(reference, seed=1)
+    programme = make_env("grid_0", faults=[], horizon=150, control={"actions": "never"})
+    run(programme, seed=1)
+    assert reference._snap.light_state[0] == programme._snap.light_state[0], "lights keep their programme"
