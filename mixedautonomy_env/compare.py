@@ -5,7 +5,7 @@ Each record is one episode: ``{"scenario": ..., "seed": ..., <metric>: value, ..
 the percentage change (new - ref) / |ref| x 100 and a paired t-test (scipy), plus the paper's
 throughput improvement (eq. 13, on outflow) and flow equity (eq. 15, on inflow). Usage::
 
-    python -m mixedautonomy_env.compare NEW.jsonl REF.jsonl
+    python -m mixedautonomy_env.compare NEW.jsonl REF.jsonl [--scenario ID ...]
 """
 
 from __future__ import annotations
@@ -100,8 +100,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Compare per-episode metric records of two systems.")
     parser.add_argument("new", help="JSON-lines records of the system under test")
     parser.add_argument("ref", help="JSON-lines records of the reference system")
+    parser.add_argument("--scenario", nargs="+", help="only these scenarios (default: all)")
     args = parser.parse_args(argv)
-    print(format_table(compare(load_records(args.new), load_records(args.ref))))
+    new, ref = load_records(args.new), load_records(args.ref)
+    if args.scenario:
+        new, ref = ([r for r in rs if r.get("scenario") in args.scenario] for rs in (new, ref))
+    print(format_table(compare(new, ref)))
 
 
 if __name__ == "__main__":
