@@ -99,8 +99,9 @@ def html_page(boards: list[dict], plots: dict[str, list[str]]) -> str:
              "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
              "td,th{border:1px solid #999;padding:4px 8px}th{background:#eee}</style></head><body>",
              "<h1>mixedautonomy leaderboard</h1>",
-             "<p>Normalised score per scenario: 0 = no recovery, 1 = the ppo baseline; IQM over all "
-             "(scenario, seed) episodes with stratified-bootstrap 95% intervals.</p>"]
+             "<p>Normalised score per scenario: (composite - no recovery) / |ppo - no recovery|, so no "
+             "recovery is 0 and the ppo baseline +1 or -1; IQM over all (scenario, seed) episodes with "
+             "stratified-bootstrap 95% intervals.</p>"]
     for board in boards:
         parts.append(f"<h2>Split {html.escape(board['split'])} (suite v{html.escape(board['suite_version'])})</h2>")
         parts.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in HEADER) + "</tr>")
@@ -131,8 +132,9 @@ def plot_scenarios(board: dict, out: Path) -> list[str]:
         ax.barh([e["name"] for e in entries][::-1], [e["per_scenario"][sid] for e in entries][::-1], color="#4477aa")
         ax.axvline(0, color="k", lw=0.8)
         ax.axvline(1, color="k", lw=0.8, ls="--")
+        ax.axvline(-1, color="k", lw=0.8, ls="--")
         ax.set_title(f"{sid} ({board['split']})")
-        ax.set_xlabel("normalised score (0 none, 1 ppo)")
+        ax.set_xlabel("normalised score (0 = no recovery, +-1 = ppo)")
         fig.tight_layout()
         name = f"{board['split']}_{sid}.png"
         fig.savefig(out / name, dpi=90)

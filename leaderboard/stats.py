@@ -6,10 +6,11 @@ Composite per episode (higher is better), from the env's metrics::
     composite = mean_speed_kmh - 5 * crashes - 0.05 * ttr_s + 10 * recovery_rate
 
 with ``ttr_s`` the mean time to recovery (0 when no window closed) and ``recovery_rate`` =
-nsr / (nsr + unrecovered) (1 when no fault window opened). Normalised per scenario between the
-references' mean composites on the same seeds: ``(composite - none) / (ppo - none)``, so the
-no-recovery reference scores about 0 and ppo about 1; where the two references lie within one point
-of each other the denominator is one point.
+nsr / (nsr + unrecovered) (1 when no fault window opened). Normalised per scenario against the
+references' mean composites on the same seeds: ``(composite - none) / |ppo - none|``, so the
+no-recovery reference scores 0 on average and ppo +1 (or -1 on a scenario where it does worse than no
+recovery: higher is always better); where the two references lie within one point of each other the
+denominator is one point.
 """
 
 from __future__ import annotations
@@ -33,12 +34,11 @@ def composite(metrics: dict) -> float:
 
 
 def normalise(scores: dict[str, np.ndarray], low: dict[str, float], high: dict[str, float]) -> dict[str, np.ndarray]:
-    """Per scenario: (score - low) / (high - low), the denominator at least one point."""
+    """Per scenario: (score - low) / |high - low|, the denominator at least one point; higher stays
+    better, so where ``high`` is below ``low`` the high reference scores -1."""
     out = {}
     for sid, values in scores.items():
-        span = high[sid] - low[sid]
-        if abs(span) < 1.0:
-            span = 1.0 if span >= 0 else -1.0
+        span = max(abs(high[sid] - low[sid]), 1.0)
         out[sid] = (np.asarray(values, float) - low[sid]) / span
     return out
 
