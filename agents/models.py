@@ -40,6 +40,28 @@ def presence(kind: str, obs: torch.Tensor) -> torch.Tensor:
     return torch.ones(obs.shape[:-1], dtype=torch.bool, device=obs.device)
 
 
+class MaskedSelfAttention(nn.Module):
+    """Multi-head scaled dot-product attention over tokens, ignoring masked keys.
+
+    Queries, keys and values are linear maps of the same tokens (Q = X W_Q, K = X W_K, V = X W_V);
+    ``keep`` [B, S] marks the keys that may be attended to (at least one per row).
+    """
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"model dim {dim} must be a multiple of heads {heads}")
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.out = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        b, s, d = x.shape
+        q, k, v = self.qkv(x).view(b, s, 3, self.heads, d // self.heads).permute(2, 0, 3, 1, 4)
+        context = nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=keep[:, None, None, :])
+        return self.out(context.transpose(1, 2).reshape(b, s, d))
+
+
 class Encoder(nn.Module):
     """Tokens of all agents -> contextual token features and one pooled feature.
 
@@ -56,7 +78,7 @@ class Encoder(nn.Module):
         self.dense = nn.Sequential(nn.Tanh(), nn.Linear(d, d), nn.Tanh())
         if cfg.attention:
             self.memory = nn.Parameter(torch.randn(1, 1, d) * 0.1)  # the never-masked learned token
-            self.attn = nn.MultiheadAttention(d, cfg.heads, batch_first=True)
+            self.attn = MaskedSelfAttention(d, cfg.heads)
             self.norm1 = nn.LayerNorm(d)
         self.ff = nn.Sequential(nn.Linear(d, cfg.ff_dim), nn.Tanh(), nn.Linear(cfg.ff_dim, d))
         self.norm2 = nn.LayerNorm(d)
@@ -68,12 +90,11 @@ class Encoder(nn.Module):
         present = torch.cat([presence("cav", cav_obs), presence("tl", tl_obs)], dim=-1)
         hidden = self.dense(tokens)
         if self.cfg.attention:
-            memory_token = self.memory.expand(hidden.shape[0], 1, -1)
-            memory = torch.cat([memory_token, hidden], dim=1)
+            # memory = [learned token; agent tokens]; queries are the same tokens, so the learned
+            # token gathers the whole scene (the pooled feature) and no row is ever fully masked
+            memory = torch.cat([self.memory.expand(hidden.shape[0], 1, -1), hidden], dim=1)
             keep = torch.cat([torch.ones_like(present[:, :1]), present], dim=1)
-            query = torch.cat([memory_token, hidden], dim=1)
-            context, _ = self.attn(query, memory, memory, key_padding_mask=~keep, need_weights=False)
-            context = self.norm1(context + query)
+            context = self.norm1(self.attn(memory, keep) + memory)
         else:
             context = hidden
         out = self.norm2(self.ff(context) + context)

@@ -94,6 +94,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._np_random: np.random.Generator | None = None
         self._slots = SlotTable(self._n_cav)
         self._outflow = OutflowWindow(cfg.reward.outflow_window, cfg.step_length)
+        self._outflow_state = OutflowWindow(10.0, cfg.step_length)  # Flow's bottleneck state: last 10 s
         main = spec.routes.get(spec.entries.get("main", ""), ())
         lanes = {e["id"]: int(e["numLanes"]) for e in spec.edges}
         self._entry_lanes = lanes[main[0]] if main else 1
@@ -137,7 +138,8 @@ class MixedAutonomyEnv(ParallelEnv):
                                      cfg.detectors.slow_speed, noise_seed)
         if self._lights is None:
             self._setup_static(self._info)
-        for part in (self._slots, self._outflow, self._detectors, self._recovery, self._metrics):
+        for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
+                     self._metrics):
             part.reset()
         self._injectors.reset(np.random.default_rng(fault_seed))
         self.fault_log = []
@@ -146,7 +148,7 @@ class MixedAutonomyEnv(ParallelEnv):
         snap = self._sim.step(first)
         self._check_inserted(snap)
         self._lights.observe(snap.light_state, cfg.sim_step, reset=True)
-        self._outflow.add(len(snap.arrived))
+        self._count_arrivals(snap)
         for _ in range(cfg.warmup_steps):
             snap = self._advance(StepRequest(substeps=cfg.sims_per_step))
         self._snap, self._t = snap, 0
@@ -305,14 +307,18 @@ class MixedAutonomyEnv(ParallelEnv):
             self._state_fn = obs_mod.GridState(approaches, info.edges, lengths)
         assert self._state_fn.size == self.state_space.shape[0], (self._state_fn.size, self.state_space)
         self._detectors = FaultDetectors(cfg.detectors, cfg.step_length, info)
-        self._outflow_state = OutflowWindow(10.0, cfg.step_length)
 
     def _advance(self, req: StepRequest) -> Snapshot:
         snap = self._sim.step(req)
         if self._n_tl:
             self._lights.observe(snap.light_state, self.config.step_length)
-        self._outflow_state.add(len(snap.arrived))
+        self._count_arrivals(snap)
         return snap
+
+    def _count_arrivals(self, snap: Snapshot) -> None:
+        """Feed the reward's outflow window and the bottleneck state's 10 s window."""
+        self._outflow.add(len(snap.arrived))
+        self._outflow_state.add(len(snap.arrived))
 
     def _outflow_10s(self) -> float:
         return self._outflow_state.vph()
@@ -368,7 +374,7 @@ class MixedAutonomyEnv(ParallelEnv):
         return out
 
     def _reward(self, snap: Snapshot, rows: np.ndarray) -> tuple[float, dict[str, float]]:
-        outflow = self._outflow.add(len(snap.arrived))
+        outflow = self._outflow.vph()
         used = rows[rows >= 0]
         speeds, gaps = snap.cav_speed[used], snap.cav_leader_gap[used]
         return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,

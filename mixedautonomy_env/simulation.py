@@ -138,7 +138,7 @@ class Kernel:
         self._modes: dict[str, tuple[int, int]] = {}
         self._cavs: dict[str, None] = {}  # CAVs in the network, departure order
         self._approaches: list[tuple[str, ...]] = []
-        self._edge_ids: tuple[str, ...] = ()
+        self._crashed: set[str] = set()
         self._dt = 1.0
         self._tmp: str | None = None  # folder for SUMO's edge-data output
         # Hot-path getters bound once; libsumo's raw SWIG functions skip a Python wrapper frame.
@@ -181,10 +181,9 @@ class Kernel:
             self._running = True
         self._modes, self._approaches, self._dt = dict(modes), list(approaches), step_length
         self._cavs = {}
-        self._crashed: set[str] = set()  # vehicles in a collision, until SUMO removes them
+        self._crashed = set()  # vehicles in a collision, until SUMO removes them
         if self.info is None:
             self.info = self._read_network()
-            self._edge_ids = tuple(self._k.edge.getIDList())
         return self.info
 
     def _edge_data_file(self, begin: float, end: float) -> str:

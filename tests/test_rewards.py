@@ -83,7 +83,7 @@ def test_env_merge_reward_matches_its_snapshot(make_env):
 
 
 def test_env_bottleneck_reward_counts_arrivals(make_env):
-    env = make_env("bottleneck_0", horizon=200)
+    env = make_env("bottleneck_0", horizon=300, warmup_steps=0)  # the window then covers only episode steps
     env.reset(seed=0)
     arrivals = []
     while env.agents:
