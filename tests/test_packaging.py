@@ -28,3 +28,7 @@ def test_wheel_contains_the_configs(tmp_path):
     for sid in ("grid_1", "merge_unseen", "bottleneck_0"):
         assert f"mixedautonomy_env/configs/scenarios/{sid}.toml" in names
     assert "mixedautonomy_env/configs/families/grid.toml" in names
+    assert "mixedautonomy_env/configs/leaderboard/suite.toml" in names
+    assert "mixedautonomy_env/configs/train/ppo_attn.toml" in names
+    assert "leaderboard/baselines/ppo-attn/grid.pt2" in names and "leaderboard/baselines/ppo/submission.toml" in names
+    assert "leaderboard/examples/heuristic/heuristic_policy.py" in names
