@@ -102,7 +102,7 @@ class Injectors:
         queries needed to pick a target (its lane, type, speed limit)."""
         out = Commands()
         while self._pending and self._pending[0][0] <= t + 1e-9:
-            start, spec = self._pending.pop(0)
+            _, spec = self._pending.pop(0)
             active = self._begin(spec, t, snap, sim, out)
             if active is not None:
                 self._active.append(active)
@@ -116,10 +116,6 @@ class Injectors:
                 still.append(a)
         self._active = still
         return out
-
-    @property
-    def active_kinds(self) -> tuple[str, ...]:
-        return tuple(a.spec.kind for a in self._active)
 
     # -- per kind -------------------------------------------------------------------------------
     def _begin(self, spec: FaultSpec, t: float, snap: Snapshot, sim, out: Commands) -> _Active | None:

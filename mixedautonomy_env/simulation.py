@@ -137,7 +137,7 @@ class Kernel:
         self.info: NetworkInfo | None = None
         self._modes: dict[str, tuple[int, int]] = {}
         self._cavs: dict[str, None] = {}  # CAVs in the network, departure order
-        self._approaches: list[tuple[str, ...]] = []
+        self._approach_edges: tuple[str, ...] = ()
         self._crashed: set[str] = set()
         self._dt = 1.0
         self._tmp: str | None = None  # folder for SUMO's edge-data output
@@ -179,7 +179,8 @@ class Kernel:
         else:
             self._k.start(["sumo", *args])
             self._running = True
-        self._modes, self._approaches, self._dt = dict(modes), list(approaches), step_length
+        self._modes, self._dt = dict(modes), step_length
+        self._approach_edges = tuple(edge for approach in approaches for edge in approach)  # 4 per light
         self._cavs = {}
         self._crashed = set()  # vehicles in a collision, until SUMO removes them
         if self.info is None:
@@ -320,11 +321,9 @@ class Kernel:
                 f_speed[i], f_gap[i] = speed_fn(fol), gap + self._min_gap(fol)
         lights = self.info.lights if self.info else ()
         states = tuple(map(self._tl_state, lights))
-        halt = np.zeros((len(lights), 4))
-        aspeed = np.zeros((len(lights), 4))
-        for i, approach in enumerate(self._approaches):
-            halt[i] = list(map(self._e_halting, approach))
-            aspeed[i] = list(map(self._e_speed, approach))
+        edges = self._approach_edges
+        halt = np.fromiter(map(self._e_halting, edges), float, len(edges)).reshape(len(lights), 4)
+        aspeed = np.fromiter(map(self._e_speed, edges), float, len(edges)).reshape(len(lights), 4)
         slow_ids = tuple(ids[i] for i in np.flatnonzero(speed < self._slow_speed))
         return Snapshot(
             k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
