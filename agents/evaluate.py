@@ -120,11 +120,15 @@ def summary_table(records: list[dict]) -> str:
         groups.setdefault((r["scenario"], r["algo"]), []).append(r)
     lines = [f"{'scenario':20s} {'algo':9s} {'n':>3s} " + " ".join(f"{m:>14s}" for m in SUMMARY)]
     for (sid, algo), rows in groups.items():
-        means = [np.nanmean([np.nan if r[m] is None else r[m] for r in rows]) if any(
-            r[m] is not None and not (isinstance(r[m], float) and math.isnan(r[m])) for r in rows) else np.nan
-            for m in SUMMARY]
+        means = [_mean([r[m] for r in rows]) for m in SUMMARY]
         lines.append(f"{sid:20s} {algo:9s} {len(rows):3d} " + " ".join(f"{v:14.3g}" for v in means))
     return "\n".join(lines)
+
+
+def _mean(values: list) -> float:
+    """Mean of the defined values (None and NaN left out); NaN if there are none."""
+    defined = [float(v) for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(np.mean(defined)) if defined else math.nan
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

@@ -135,8 +135,3 @@ class RecoveryCritic(nn.Module):
     def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.encoder(cav_obs, tl_obs)[2])
 
-
-def flatten_batch(x: torch.Tensor, features: int) -> tuple[torch.Tensor, torch.Size]:
-    """[*B, N, F] -> [prod(B), N, F], and the leading shape to restore."""
-    lead = x.shape[:-2]
-    return x.reshape(-1, x.shape[-2], features), lead

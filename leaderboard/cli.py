@@ -74,10 +74,10 @@ def _dispatch(args: argparse.Namespace) -> None:
                             test_seeds=seeds)
         _report(args.db, run)
     elif args.command == "baselines":
-        for name, run in scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
-                                                  test_seeds=seeds, only=tuple(args.only)).items():
+        runs = scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
+                                        test_seeds=seeds, only=tuple(args.only))
+        for run in runs.values():
             _report(args.db, run)
-            del name
     elif args.command == "show":
         conn = store.connect(args.db)
         print(board.text_table(board.standings(conn, suite, args.split)))

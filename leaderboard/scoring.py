@@ -180,16 +180,12 @@ def _run(tasks: list[dict[str, Any]], workers: int) -> list[dict[str, Any]]:
     return results
 
 
-def reference_names(suite: Suite) -> tuple[str, ...]:
-    return tuple(suite.references)
-
-
 def score_references(*, suite: Suite | None = None, split: str = "dev", db: str | Path, workers: int = 1,
                      test_seeds: tuple[int, ...] | None = None, only: tuple[str, ...] = ()) -> dict[str, int]:
     """Score the suite's references (the no-recovery reference and the trained baselines)."""
     suite = suite or load_suite()
     out = {}
-    for name in only or reference_names(suite):
+    for name in only or tuple(suite.references):
         if name not in suite.references:
             raise ConfigError(f"no reference {name!r} in the suite; references: {', '.join(suite.references)}")
         folder = suite.reference_dir(name)

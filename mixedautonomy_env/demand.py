@@ -38,7 +38,6 @@ class Demand:
     route_file: Path
     initial: tuple[InitialVehicle, ...]
     modes: dict[str, tuple[int, int]]  # vehicle type -> (speed mode, lane-change mode)
-    end_time: float  # s, flows stop inserting after this time
 
 
 def vehicle_types(cfg: ScenarioConfig) -> dict[str, VehicleType]:
@@ -68,7 +67,7 @@ def build_demand(cfg: ScenarioConfig, net: BuiltNetwork) -> Demand:
         tmp.write_text(text)
         tmp.replace(path)
     modes = {name: (vt.speed_mode, vt.lane_change_mode) for name, vt in types.items()}
-    return Demand(path, initial, modes, end)
+    return Demand(path, initial, modes)
 
 
 def _spread(n_total: int, n_cav: int) -> set[int]:

@@ -28,7 +28,14 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
 from mixedautonomy_env import observations as obs_mod
-from mixedautonomy_env.config import ScenarioConfig, build_config, config_to_dict, expand_dotted, merge_tables
+from mixedautonomy_env.config import (
+    ScenarioConfig,
+    build_config,
+    config_to_dict,
+    expand_dotted,
+    merge_tables,
+    validate_scenario,
+)
 from mixedautonomy_env.demand import build_demand
 from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
 from mixedautonomy_env.faults import Injection, Injectors
@@ -246,7 +253,7 @@ class MixedAutonomyEnv(ParallelEnv):
         if family == "grid":
             return self._state_fn(self._sim.vehicles(), self._lights)
         if family == "bottleneck":
-            return self._state_fn(self._sim.vehicles(), self._outflow_10s())
+            return self._state_fn(self._sim.vehicles(), self._outflow_state.vph())
         return self._state_fn(self._sim.vehicles())
 
     def render(self) -> np.ndarray | None:
@@ -319,9 +326,6 @@ class MixedAutonomyEnv(ParallelEnv):
         """Feed the reward's outflow window and the bottleneck state's 10 s window."""
         self._outflow.add(len(snap.arrived))
         self._outflow_state.add(len(snap.arrived))
-
-    def _outflow_10s(self) -> float:
-        return self._outflow_state.vph()
 
     def _check_inserted(self, snap: Snapshot) -> None:
         expected = [v.id for v in self._demand.initial]
@@ -438,7 +442,7 @@ def _resolve_config(scenario: str | ScenarioConfig, overrides: Mapping[str, Any]
         if not overrides:
             return scenario
         data = merge_tables(config_to_dict(scenario), expand_dotted(overrides))
-        return build_config(ScenarioConfig, data)
+        return validate_scenario(build_config(ScenarioConfig, data))
     return load_scenario(scenario, overrides)
 
 

@@ -50,7 +50,8 @@ def test_agents_spaces_and_episode_shape(sid, make_env):
     assert env.agents == env.possible_agents
     for agent in env.agents:
         assert env.observation_space(agent).contains(obs[agent]), agent
-        assert infos[agent]["present"] == bool(obs[agent][-1]) if agent.startswith("cav") else True
+        expected = bool(obs[agent][-1]) if agent.startswith("cav") else True  # lights always exist
+        assert infos[agent]["present"] == expected
     steps = 0
     while env.agents:
         obs, rew, term, trunc, infos = env.step({})

@@ -122,3 +122,9 @@ def test_every_config_file_loads_and_notes_the_choices():
     # where Table 1 and Flow disagree the variant says what we chose
     assert "copy error" in ma.load_scenario("figure_eight_0").notes
     assert "6 -> 3 -> 2" in ma.load_scenario("bottleneck_unseen").notes
+
+
+def test_overrides_on_a_config_object_are_range_checked():
+    cfg = ma.load_scenario("merge_0")
+    with pytest.raises(ConfigError, match="horizon must be > 0"):
+        ma.parallel_env(cfg, horizon=-1)
