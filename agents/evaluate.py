@@ -2,13 +2,15 @@
 
     pz-eval CHECKPOINT --scenario ID [ID ...] [--episodes K] [--seed S] [--out FILE.jsonl]
             [--noise SIGMA] [--render FILE.gif] [--device cpu|cuda]
-    pz-eval --algo none --scenario ID [ID ...] ...
+    pz-eval --algo none|expert --scenario ID [ID ...] ...
 
 Each episode runs the scenario's default fault schedule plus the paper's sensor noise (sigma 0.01
 m/s^2; ``--noise 0`` switches it off) under the act-only-on-faults gate, with deterministic actions.
 A policy trained on one variant evaluates on any variant of its family (the paper's unseen
 scenarios). ``--algo none`` is the no-recovery reference: CAVs on SUMO's car-following, lights on
-their own programmes. Writes one JSON record per episode and prints a summary table.
+their own programmes. ``--algo expert`` runs the hand-written expert references
+(``mixedautonomy_env.experts``: max-pressure lights, incident-aware CAVs) under the same gate.
+Writes one JSON record per episode and prints a summary table.
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ import torch
 import mixedautonomy_env as ma
 from agents.checkpoint import CheckpointError, actor_from_checkpoint, load_checkpoint
 from agents.policy import ExportablePolicy, actions_from_tensors, observations_to_tensors
-from mixedautonomy_env.config import ConfigError, config_to_dict
+from mixedautonomy_env.config import ConfigError
+from mixedautonomy_env.experts import expert_for
+from mixedautonomy_env.protocol import evaluation_overrides
 
 SUMMARY = ("crashes", "ttr_s", "nsr", "unrecovered", "mean_speed_kmh", "outflow_vph", "co2_g_per_km",
            "episode_return")
@@ -46,12 +50,19 @@ class CheckpointPolicy:
         return actions_from_tensors(accel.cpu(), switch.cpu(), n_cav, n_tl)
 
 
+class ExpertPolicy:
+    """The env package's expert reference in pz-eval's policy form."""
+
+    def __init__(self, env: ma.MixedAutonomyEnv) -> None:
+        self.expert = expert_for(env)
+
+    def __call__(self, obs: dict[str, np.ndarray], n_cav: int, n_tl: int) -> dict:
+        return self.expert(obs)
+
+
 def eval_overrides(scenario: str, noise: float, actions: str) -> dict:
-    """The scenario's default faults plus sensor noise, and the gate (or "never" for the reference)."""
-    faults = config_to_dict(ma.load_scenario(scenario))["faults"]
-    if noise > 0:
-        faults.append({"kind": "sensor_noise", "duration": math.inf, "sigma": noise})
-    return {"faults": faults, "control": {"actions": actions}}
+    """The evaluation protocol's overrides (``mixedautonomy_env.protocol.evaluation_overrides``)."""
+    return evaluation_overrides(scenario, noise, actions)
 
 
 def run_episode(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, seed: int,
@@ -74,9 +85,11 @@ def run_episode(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, seed:
 def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Iterable[int], *,
              algo: str | None = None, noise: float = 0.01, render: Path | None = None,
              device: str = "cpu") -> list[dict]:
-    """Per-episode records of a checkpoint (or ``checkpoint=None``: the no-recovery reference)."""
+    """Per-episode records of a checkpoint (or ``checkpoint=None``: the no-recovery reference, or the
+    expert reference with ``algo="expert"``)."""
     state = load_checkpoint(checkpoint, algo=algo) if checkpoint is not None else None
     policy = CheckpointPolicy(state, device) if state is not None else None
+    expert = algo == "expert"
     records = []
     for sid in scenarios:
         cfg = ma.load_scenario(sid)
@@ -84,13 +97,16 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
             raise CheckpointError(f"{checkpoint} was trained on the {state['family']} family ({state['scenario']});"
                                   f" it cannot drive {sid} ({cfg.family})")
         env = ma.parallel_env(sid, render_mode="rgb_array" if render else None,
-                              **eval_overrides(sid, noise, "on_faults" if policy else "never"))
+                              **eval_overrides(sid, noise, "on_faults" if policy or expert else "never"))
+        if expert:
+            policy = ExpertPolicy(env)
         for i, seed in enumerate(seeds):
             frames = [] if render is not None and not records and i == 0 else None
             metrics = run_episode(env, policy, seed, frames)
             if frames:
                 save_gif(frames, render, env.metadata["render_fps"])
-            records.append({"scenario": sid, "seed": seed, "algo": state["algo"] if state else "none",
+            name = state["algo"] if state else "expert" if expert else "none"
+            records.append({"scenario": sid, "seed": seed, "algo": name,
                             "checkpoint": str(checkpoint) if checkpoint else None, "noise": noise, **metrics})
         env.close()
     return records
@@ -134,8 +150,9 @@ def _mean(values: list) -> float:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="pz-eval", description="Evaluate a recovery controller.")
     parser.add_argument("checkpoint", nargs="?", type=Path, help="a pz-train checkpoint (omit with --algo none)")
-    parser.add_argument("--algo", choices=("ppo-attn", "ppo", "none"),
-                        help="check the checkpoint's algo; 'none' is the no-recovery reference")
+    parser.add_argument("--algo", choices=("ppo-attn", "ppo", "none", "expert"),
+                        help="check the checkpoint's algo; 'none' is the no-recovery reference, 'expert' the "
+                             "hand-written expert reference")
     parser.add_argument("--scenario", nargs="+", required=True)
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
@@ -144,10 +161,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--render", type=Path, help="write the first episode as an animated GIF")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
-    if args.algo == "none" and args.checkpoint is not None:
-        parser.error("--algo none evaluates the no-recovery reference: give no checkpoint")
-    if args.algo != "none" and args.checkpoint is None:
-        parser.error("give a checkpoint, or --algo none for the no-recovery reference")
+    if args.algo in ("none", "expert") and args.checkpoint is not None:
+        parser.error(f"--algo {args.algo} evaluates a reference controller: give no checkpoint")
+    if args.algo not in ("none", "expert") and args.checkpoint is None:
+        parser.error("give a checkpoint, or --algo none / --algo expert for a reference controller")
     if args.episodes <= 0:
         parser.error(f"--episodes must be > 0, got {args.episodes}")
     return args
@@ -157,9 +174,9 @@ def main(argv: list[str] | None = None) -> None:
     """The pz-eval command."""
     args = parse_args(argv)
     try:
-        records = evaluate(None if args.algo == "none" else args.checkpoint, args.scenario,
+        records = evaluate(None if args.algo in ("none", "expert") else args.checkpoint, args.scenario,
                            range(args.seed, args.seed + args.episodes),
-                           algo=args.algo if args.algo in ("ppo", "ppo-attn") else None,
+                           algo=args.algo if args.algo in ("ppo", "ppo-attn", "expert") else None,
                            noise=args.noise, render=args.render, device=args.device)
     except (ConfigError, CheckpointError) as exc:
         print(f"pz-eval: error: {exc}", file=sys.stderr)

@@ -31,6 +31,7 @@ class ModelConfig:
     ff_dim: int = 128  # feed-forward width
     hidden: int = 64  # head hidden width
     attention: bool = True  # False gives the ppo baseline
+    light_actions: int = 3  # light head classes: 3 for control.light_action "programme", 2 for "switch"
 
 
 def presence(kind: str, obs: torch.Tensor) -> torch.Tensor:
@@ -114,10 +115,10 @@ class RecoveryActor(nn.Module):
         self.encoder = Encoder(cfg)
         h = cfg.hidden
         self.cav_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, 2))
-        self.tl_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, 2))
+        self.tl_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, cfg.light_actions))
 
     def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor):
-        """(cav loc [B, Nc, 1], cav scale [B, Nc, 1], light logits [B, Nt, 2])."""
+        """(cav loc [B, Nc, 1], cav scale [B, Nc, 1], light logits [B, Nt, light_actions])."""
         cav, tl, _ = self.encoder(cav_obs, tl_obs)
         loc, raw_scale = self.cav_head(cav).chunk(2, dim=-1)
         scale = nn.functional.softplus(raw_scale) + 1e-3

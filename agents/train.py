@@ -68,6 +68,10 @@ class Trainer:
         probe.close()
         torch.manual_seed(seed)
         np.random.seed(seed)
+        lights = 3 if self.scenario.control.light_action == "programme" else 2
+        if cfg.model.light_actions != lights:
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, light_actions=lights))
+            self.cfg = cfg
         self.actor, self.critic = build_modules(cfg.model, self.groups, self.bounds)
         self.actor.to(self.device)
         self.critic.to(self.device)

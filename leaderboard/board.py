@@ -15,6 +15,7 @@ from leaderboard import store
 from leaderboard.stats import iqm, normalise, probability_of_improvement, stratified_bootstrap
 from leaderboard.suite import Suite
 
+HIGH = "expert"  # the reference that scores 1: a fixed scale that no retraining moves (like human-normalised Atari)
 RAW = ("crashes", "ttr_s", "nsr", "mean_speed_kmh")
 
 
@@ -33,13 +34,13 @@ def standings(conn: sqlite3.Connection, suite: Suite, split: str) -> dict[str, A
     data = {r["id"]: _scores(conn, r) for r in complete}
     refs = {r["name"]: r for r in complete if r["kind"] == "reference"}
     note = ""
-    if "none" in refs and "ppo" in refs:
+    if "none" in refs and HIGH in refs:
         low = {k: float(v.mean()) for k, v in data[refs["none"]["id"]][0].items()}
-        high = {k: float(v.mean()) for k, v in data[refs["ppo"]["id"]][0].items()}
+        high = {k: float(v.mean()) for k, v in data[refs[HIGH]["id"]][0].items()}
         norm = {rid: normalise({k: v for k, v in scores.items() if k in low and k in high}, low, high)
                 for rid, (scores, _) in data.items()}
     else:
-        note = "the no-recovery and ppo references are not both scored yet: scores are raw composites"
+        note = f"the no-recovery and {HIGH} references are not both scored yet: scores are raw composites"
         norm = {rid: scores for rid, (scores, _) in data.items()}
     entries = []
     for r in complete:
@@ -47,7 +48,7 @@ def standings(conn: sqlite3.Connection, suite: Suite, split: str) -> dict[str, A
         point, lo, hi = stratified_bootstrap(scores, iqm)
         entry = {**r, "iqm": point, "ci": (lo, hi), "episodes": len(rows),
                  "per_scenario": {k: float(v.mean()) for k, v in scores.items()}}
-        for ref in ("none", "ppo"):
+        for ref in ("none", HIGH):
             other = norm[refs[ref]["id"]] if ref in refs else None
             entry[f"p_vs_{ref}"] = probability_of_improvement(scores, other) if other is not None else math.nan
         for m in RAW:
@@ -64,11 +65,11 @@ def _cells(rank: int, e: dict) -> list[str]:
     f = lambda v, p=2: "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{p}f}"  # noqa: E731
     kind = " (reference)" if e["kind"] == "reference" else ""
     return [str(rank), e["name"] + kind, e["algorithm"], f"{f(e['iqm'])} [{f(e['ci'][0])}, {f(e['ci'][1])}]",
-            f(e["p_vs_none"]), f(e["p_vs_ppo"]), f(e["crashes"]), f(e["ttr_s"], 1), f(e["nsr"]),
+            f(e["p_vs_none"]), f(e[f"p_vs_{HIGH}"]), f(e["crashes"]), f(e["ttr_s"], 1), f(e["nsr"]),
             f(e["mean_speed_kmh"], 1), str(e["episodes"])]
 
 
-HEADER = ["rank", "entry", "algorithm", "IQM [95% CI]", "P(>none)", "P(>ppo)", "crashes", "TTR s", "NSR",
+HEADER = ["rank", "entry", "algorithm", "IQM [95% CI]", "P(>none)", f"P(>{HIGH})", "crashes", "TTR s", "NSR",
           "speed km/h", "episodes"]
 
 
@@ -99,9 +100,9 @@ def html_page(boards: list[dict], plots: dict[str, list[str]]) -> str:
              "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
              "td,th{border:1px solid #999;padding:4px 8px}th{background:#eee}</style></head><body>",
              "<h1>mixedautonomy leaderboard</h1>",
-             "<p>Normalised score per scenario: (composite - no recovery) / |ppo - no recovery|, so no "
-             "recovery is 0 and the ppo baseline +1 or -1; IQM over all (scenario, seed) episodes with "
-             "stratified-bootstrap 95% intervals.</p>"]
+             "<p>Normalised score per scenario: (composite - no recovery) / |expert - no recovery|, so no "
+             "recovery is 0 and the expert reference +1 (or -1 where it does worse); IQM over all (scenario, seed) "
+             "episodes with stratified-bootstrap 95% intervals.</p>"]
     for board in boards:
         parts.append(f"<h2>Split {html.escape(board['split'])} (suite v{html.escape(board['suite_version'])})</h2>")
         parts.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in HEADER) + "</tr>")
@@ -134,7 +135,7 @@ def plot_scenarios(board: dict, out: Path) -> list[str]:
         ax.axvline(1, color="k", lw=0.8, ls="--")
         ax.axvline(-1, color="k", lw=0.8, ls="--")
         ax.set_title(f"{sid} ({board['split']})")
-        ax.set_xlabel("normalised score (0 = no recovery, +-1 = ppo)")
+        ax.set_xlabel("normalised score (0 = no recovery, +-1 = expert)")
         fig.tight_layout()
         name = f"{board['split']}_{sid}.png"
         fig.savefig(out / name, dpi=90)

@@ -8,6 +8,9 @@
 
 Common options: ``--db FILE`` (default leaderboard.sqlite), ``--suite FILE`` (default
 configs/leaderboard/suite.toml), ``--test-seeds FILE`` (or $MIXEDAUTONOMY_TEST_SEEDS).
+
+Exit status: 0 on success; 1 when a scored run failed (``score``, ``baselines``: the run is still
+recorded in the database, its reason is printed to stderr); 2 for a bad config or submission folder.
 """
 
 from __future__ import annotations
@@ -56,28 +59,34 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
     try:
-        _dispatch(args)
+        failed = _dispatch(args)
     except (ConfigError, SubmissionError) as exc:
         print(f"pz-leaderboard: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
+    if failed:
+        for run_id, reason in failed:
+            print(f"pz-leaderboard: error: run {run_id} failed: {reason}", file=sys.stderr)
+        raise SystemExit(1)
 
 
-def _dispatch(args: argparse.Namespace) -> None:
+def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
+    """Run a command; return the (run id, reason) of every scored run that failed."""
+    failed: list[tuple[int, str]] = []
     if args.command == "validate":
         sub = load_submission(args.submission)
         print(f"{sub.name}: valid {sub.kind} submission ({', '.join(sub.families())})")
-        return
+        return failed
     suite = load_suite(args.suite)
     seeds = read_test_seeds(args.test_seeds) or None
     if args.command == "score":
         run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
                             test_seeds=seeds)
-        _report(args.db, run)
+        failed += _report(args.db, run)
     elif args.command == "baselines":
         runs = scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
                                         test_seeds=seeds, only=tuple(args.only))
         for run in runs.values():
-            _report(args.db, run)
+            failed += _report(args.db, run)
     elif args.command == "show":
         conn = store.connect(args.db)
         print(board.text_table(board.standings(conn, suite, args.split)))
@@ -85,13 +94,16 @@ def _dispatch(args: argparse.Namespace) -> None:
         conn = store.connect(args.db)
         for path in board.render(conn, suite, tuple(args.splits), args.out):
             print(path)
+    return failed
 
 
-def _report(db: Path, run_id: int) -> None:
+def _report(db: Path, run_id: int) -> list[tuple[int, str]]:
+    """Print one run's outcome; return [(run id, reason)] if it did not complete, else []."""
     conn = store.connect(db)
     name, status, reason = conn.execute("SELECT name, status, reason FROM runs WHERE id = ?", (run_id,)).fetchone()
     n = conn.execute("SELECT COUNT(*) FROM episodes WHERE run_id = ?", (run_id,)).fetchone()[0]
     print(f"run {run_id}: {name} {status}, {n} episodes" + (f" - {reason}" if reason else ""))
+    return [] if status == "complete" else [(run_id, f"{name}: {reason or status}")]
 
 
 if __name__ == "__main__":

@@ -7,9 +7,10 @@ Composite per episode (higher is better), from the env's metrics::
 
 with ``ttr_s`` the mean time to recovery (0 when no window closed) and ``recovery_rate`` =
 nsr / (nsr + unrecovered) (1 when no fault window opened). Normalised per scenario against the
-references' mean composites on the same seeds: ``(composite - none) / |ppo - none|``, so the
-no-recovery reference scores 0 on average and ppo +1 (or -1 on a scenario where it does worse than no
-recovery: higher is always better); where the two references lie within one point of each other the
+references' mean composites on the same seeds: ``(composite - none) / |expert - none|``, so the
+no-recovery reference scores 0 on average and the expert reference +1 (or -1 on a scenario where it
+does worse than no recovery: higher is always better) - a fixed scale that retraining the learned
+references does not move; where the two references lie within one point of each other the
 denominator is one point.
 """
 

@@ -12,8 +12,11 @@ Units everywhere: metres (m), seconds (s), metres per second (m/s), m/s^2, vehic
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import types
 import typing
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, Union
@@ -24,6 +27,18 @@ FAMILIES: tuple[str, ...] = typing.get_args(Family)
 
 class ConfigError(ValueError):
     """A scenario config or override is malformed; the message names the key and the fix."""
+
+
+class ConfigWarning(UserWarning):
+    """A scenario config is valid but part of it has no effect (e.g. a fault that starts after the horizon)."""
+
+
+# Limits that :func:`validate_scenario` checks beyond the types (why each one, in its comment).
+MIN_SIM_STEP = 0.001  # s: SUMO's time resolution is 1 ms; shorter steps make SUMO fail ("Process Error")
+MAX_LANE_INFLOW = 3600.0  # veh/h per entry lane: one vehicle per second per lane, far above a lane's
+# capacity (about 2000-2400 veh/h); more only grows the insertion backlog (and SUMO rejects absurd rates)
+MAX_NOISE_SIGMA = 5.0  # m/s^2: sensor noise beyond comfortable braking (4.5 m/s^2) swamps any controller
+MAX_SURGE_MULTIPLIER = 100.0  # demand_surge: beyond this a surge adds thousands of vehicles per step
 
 
 @dataclass(frozen=True)
@@ -86,6 +101,10 @@ class GridNetwork:
     exit_length: float = 100.0  # m, exit edges (Flow's long_length)
     lanes: int = 1
     speed_limit: float = 35.0  # m/s
+    # the lights' static programme (netconvert): yellow = Flow's switch_time (netconvert would derive
+    # 7 s from the 35 m/s limit), greens fill the cycle: 2 x (42 s green + 3 s yellow) = 90 s
+    tls_yellow: float = 3.0  # s
+    tls_cycle: float = 90.0  # s
 
 
 @dataclass(frozen=True)
@@ -111,7 +130,9 @@ class Demand:
     """Who drives. Closed networks place ``humans`` + ``cavs`` at reset; open ones insert by flows.
 
     ``inflow`` (veh/h) means: merge - the highway entry; bottleneck - the entry edge, all lanes
-    together; grid - each entry edge. ``cav_share`` of it are CAVs, the rest humans.
+    together; grid - each entry edge. ``cav_share`` of it are CAVs, the rest humans. Inflows are finite
+    and at most :data:`MAX_LANE_INFLOW` (3600 veh/h) per lane of the entry edge; a closed network
+    (figure eight) has none, and ``ramp_inflow`` exists on the merge only.
     """
 
     humans: int = 0  # human vehicles placed at reset
@@ -133,9 +154,21 @@ class Control:
     # when agents' actions apply: "always"; "on_faults", only while a recovery window is open; "never",
     # the no-recovery reference (CAVs on SUMO's car-following, lights on their own programme)
     actions: Literal["always", "on_faults", "never"] = "always"
+    # what a CAV's action means: "residual" - an acceleration (m/s^2) added on top of its own IDM car
+    # following, within a leader safety envelope (near junctions with foes SUMO's cap stays: there it
+    # can only slow down); 0 = no command (SUMO drives it, exactly as with no agent); "absolute" - its
+    # whole acceleration, capped at SUMO's IDM safe speed (Flow's experiments: it can brake but not
+    # drive faster than IDM)
+    cav_action: Literal["residual", "absolute"] = "residual"
     max_accel: float = 3.0  # m/s^2, upper action bound
     max_decel: float = 3.0  # m/s^2, lower action bound is -max_decel
-    yellow_time: float = 3.0  # s, a switching light shows yellow this long (Flow's switch_time)
+    yellow_time: float = 3.0  # s, yellow of light_action "switch" (Flow's switch_time)
+    # lights: "programme" - each light runs its own programme and an agent re-times it (0 follow,
+    # 1 extend the green, 2 end it early; zero action = nominal); "switch" - Flow's grid: agents hold
+    # the lights and give 0 keep / 1 switch through `yellow_time` of yellow
+    light_action: Literal["programme", "switch"] = "programme"
+    min_green: float = 8.0  # s a green shows before an agent may end it (light_action "programme")
+    max_green: float = 60.0  # s an agent may extend a green to (light_action "programme")
 
 
 @dataclass(frozen=True)
@@ -147,6 +180,12 @@ class Reward:
     max(``headway_threshold`` - time headway, 0) (Flow: 0.1 and 1 s).
     ``outflow``: eq. 9, outflow over the last ``outflow_window`` s in veh/h divided by
     ``outflow_per_lane`` * entry lanes (Flow: 2000 * S = 500 * 4S).
+
+    Two recovery terms are added to the family's terms (0 switches a term off and leaves the paper's
+    reward exactly; the family TOMLs set both): ``crash_penalty`` = -``crash_weight`` x the crashes
+    of the step (new colliding vehicle pairs, as the ``crashes`` metric counts them), and
+    ``twin_gap`` = -``twin_gap_weight`` x max(v_twin - v, 0) / v_twin, the relative shortfall of the
+    network mean speed v below that of the fault-free twin (see :class:`Recovery`) in the same step.
     """
 
     kind: Literal["desired_velocity", "merge", "outflow"] = "desired_velocity"
@@ -156,6 +195,8 @@ class Reward:
     outflow_window: float = 5.0  # s
     outflow_per_lane: float = 500.0  # veh/h per entry lane
     zero_on_crash: bool = True  # a step with a collision earns 0 (desired-velocity term)
+    crash_weight: float = 0.0  # reward per crash (>= 0); the families: ~10 s of the full per-step reward
+    twin_gap_weight: float = 0.0  # reward per step at a full relative speed gap to the twin (>= 0)
 
 
 FaultKind = Literal["stall", "hard_brake", "aggressive_driver", "signal_failure", "demand_surge", "sensor_noise"]
@@ -171,7 +212,11 @@ class FaultSpec:
     "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route).
     ``probability``: chance that the fault happens in an episode (drawn from the episode seed).
     Kind parameters: ``decel`` (hard_brake, m/s^2), ``speed_factor`` (aggressive_driver: commanded
-    speed / lane limit), ``multiplier`` (demand_surge), ``sigma`` (sensor_noise, m/s^2).
+    speed / lane limit), ``multiplier`` (demand_surge, at most :data:`MAX_SURGE_MULTIPLIER`),
+    ``sigma`` (sensor_noise, m/s^2, at most :data:`MAX_NOISE_SIGMA`).
+    A target that can match nothing in the scenario is a ConfigError (the legitimate targets per kind are
+    listed in :func:`mixedautonomy_env.faults.target_problem`); a fault whose earliest start is after the
+    episode's last step never happens and gets a :class:`ConfigWarning`.
     """
 
     kind: FaultKind
@@ -194,7 +239,11 @@ class Detectors:
     light counts only after ``red_wait_limit`` s (longer than any normal red). throughput_drop:
     outflow over the last ``throughput_window`` s below ``throughput_fraction`` of
     ``reference_outflow`` (veh/h, measured fault-free); checked only after ``throughput_after`` s
-    and only when a reference is set.
+    and only when a reference is set. stuck_light: a traffic light that runs its programme (not held
+    by agents under ``control.light_action = "switch"``) and shows the same signal string for more
+    than ``light_stuck_time`` s - longer than its longest phase can last, agents' extensions
+    included (with ``light_action = "programme"``: ``control.max_green`` + the programme's yellow
+    and a margin); ``inf`` switches it off.
     """
 
     crash: bool = True
@@ -205,19 +254,28 @@ class Detectors:
     throughput_fraction: float = 0.5
     reference_outflow: float = 0.0  # veh/h; 0 switches the throughput detector off
     throughput_after: float = 120.0  # s after the episode start
+    light_stuck_time: float = 70.0  # s; > control.max_green (60) + yellow (7 on the grid)
 
 
 @dataclass(frozen=True)
 class Recovery:
     """Recovery windows: open at the first detection; close once no detector has been active for
-    ``hold_time`` s and the mean speed over the last ``speed_window`` s is at least
-    ``speed_fraction`` of the mean speed over the ``pre_fault_window`` s before the window opened.
+    ``hold_time`` s and the run is back to its reference over the last ``speed_window`` s.
+
+    ``reference = "twin"``: the reference is the fault-free twin - the same seed run in reset with no
+    faults, no sensor noise and nominal control on the same SUMO seed. The window closes once the
+    mean network speed over the last ``speed_window`` s is at least (1 - ``tolerance``) x the twin's
+    over the same seconds (speed only: see :mod:`mixedautonomy_env.recovery` for why not outflow).
+    ``reference = "pre_fault"``: the window closes once that mean speed is at least
+    ``speed_fraction`` x the mean speed over the ``pre_fault_window`` s before the window opened.
     """
 
     hold_time: float = 10.0  # s
-    speed_fraction: float = 0.8
+    speed_fraction: float = 0.8  # reference "pre_fault"
     speed_window: float = 10.0  # s
     pre_fault_window: float = 30.0  # s
+    reference: Literal["twin", "pre_fault"] = "twin"
+    tolerance: float = 0.1  # reference "twin": back within 10% of the twin's mean speed
 
 
 @dataclass(frozen=True)
@@ -378,21 +436,52 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
 
 
 def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
-    """Check value ranges that the types alone cannot express; return ``cfg`` unchanged."""
+    """Check value ranges that the types alone cannot express; return ``cfg`` unchanged.
+
+    Every number must be finite (``inf`` only where it means "forever": fault durations, detector and
+    recovery times, SUMO options; NaN nowhere). The limits: ``sim_step`` >= :data:`MIN_SIM_STEP`,
+    inflows <= :data:`MAX_LANE_INFLOW` per entry lane, geometry lengths and speed limits > 0, fault
+    ``sigma`` <= :data:`MAX_NOISE_SIGMA` and ``multiplier`` <= :data:`MAX_SURGE_MULTIPLIER`, fault
+    targets that exist in the scenario. Raises :class:`ConfigError` naming the key; warns with a
+    :class:`ConfigWarning` about a fault that cannot start before the horizon ends.
+    """
+    for key, value in _non_finite(cfg):
+        if math.isnan(value) or not _INF_ALLOWED.match(key):
+            raise ConfigError(f"scenario {cfg.id!r}: {key} must be a finite number, got {value}")
+    dem = cfg.demand
+    main_lanes, ramp_lanes = _entry_lanes(cfg.network)
     checks = [
         (cfg.horizon > 0, "horizon must be > 0 env steps"),
-        (cfg.sim_step > 0, "sim_step must be > 0 s"),
+        (cfg.sim_step >= MIN_SIM_STEP, f"sim_step must be >= {MIN_SIM_STEP:g} s (SUMO's time resolution is "
+         f"1 ms), got {cfg.sim_step:g}"),
         (cfg.sims_per_step >= 1, "sims_per_step must be >= 1"),
         (cfg.warmup_steps >= 0, "warmup_steps must be >= 0"),
         (0.0 <= cfg.demand.cav_share <= 1.0, "demand.cav_share must be within [0, 1]"),
         (0.0 <= cfg.demand.human_lane_changers <= 1.0, "demand.human_lane_changers must be within [0, 1]"),
         (cfg.demand.humans >= 0 and cfg.demand.cavs >= 0, "demand.humans and demand.cavs must be >= 0"),
-        (cfg.demand.inflow >= 0 and cfg.demand.ramp_inflow >= 0, "inflows must be >= 0 veh/h"),
+        (dem.inflow >= 0, f"demand.inflow must be >= 0 veh/h, got {dem.inflow:g}"),
+        (dem.ramp_inflow >= 0, f"demand.ramp_inflow must be >= 0 veh/h, got {dem.ramp_inflow:g}"),
+        (main_lanes > 0 or dem.inflow == 0, f"demand.inflow must be 0 on a closed network ({cfg.family} has no "
+         f"entry; place vehicles with demand.humans and demand.cavs), got {dem.inflow:g}"),
+        (main_lanes <= 0 or dem.inflow <= MAX_LANE_INFLOW * main_lanes,
+         f"demand.inflow must be <= {MAX_LANE_INFLOW:g} veh/h per entry lane ({MAX_LANE_INFLOW * main_lanes:g} "
+         f"veh/h for {main_lanes} lane(s)), got {dem.inflow:g}"),
+        (ramp_lanes > 0 or dem.ramp_inflow == 0, f"demand.ramp_inflow must be 0: only the merge has an on-ramp, "
+         f"got {dem.ramp_inflow:g}"),
+        (ramp_lanes <= 0 or dem.ramp_inflow <= MAX_LANE_INFLOW * ramp_lanes,
+         f"demand.ramp_inflow must be <= {MAX_LANE_INFLOW:g} veh/h per ramp lane "
+         f"({MAX_LANE_INFLOW * ramp_lanes:g} veh/h for {ramp_lanes} lane(s)), got {dem.ramp_inflow:g}"),
         (cfg.control.cav_slots >= 0, "control.cav_slots must be >= 0"),
         (cfg.control.max_accel > 0 and cfg.control.max_decel > 0, "control.max_accel/max_decel must be > 0"),
         (cfg.control.yellow_time >= 0, "control.yellow_time must be >= 0 s"),
+        (0 < cfg.control.min_green <= cfg.control.max_green,
+         f"control.min_green must be > 0 s and <= control.max_green, got {cfg.control.min_green:g} and "
+         f"{cfg.control.max_green:g}"),
+        (cfg.family != "grid" or (cfg.network.tls_yellow >= 1 and cfg.network.tls_cycle >= 4 * cfg.network.tls_yellow),
+         "network.tls_yellow must be >= 1 s and network.tls_cycle >= 4 x tls_yellow (two greens, two yellows)"),
         (cfg.reward.outflow_window > 0, "reward.outflow_window must be > 0 s"),
     ]
+    checks += _geometry_checks(cfg.network)
     d, r = cfg.detectors, cfg.recovery
     checks += [
         (d.slow_speed >= 0 and d.slow_time > 0 and d.red_wait_limit > 0,
@@ -401,6 +490,13 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
          "> 0 s and throughput_fraction within [0, 1]"),
         (d.reference_outflow >= 0, "detectors.reference_outflow must be >= 0 veh/h"),
         (r.hold_time >= 0 and r.speed_window > 0 and r.pre_fault_window > 0, "recovery times must be > 0 s"),
+        (d.light_stuck_time > 0, f"detectors.light_stuck_time must be > 0 s, got {d.light_stuck_time:g}"),
+        (cfg.family != "grid" or cfg.control.light_action != "programme" or d.light_stuck_time > cfg.control.max_green,
+         f"detectors.light_stuck_time ({d.light_stuck_time:g} s) must exceed control.max_green "
+         f"({cfg.control.max_green:g} s): agents may hold a green that long (use max_green + yellow + a margin)"),
+        (0 <= r.tolerance < 1, f"recovery.tolerance must be within [0, 1), got {r.tolerance:g}"),
+        (cfg.reward.crash_weight >= 0 and cfg.reward.twin_gap_weight >= 0,
+         "reward.crash_weight and reward.twin_gap_weight must be >= 0 (they are costs)"),
     ]
     lights = cfg.family == "grid"
     for i, f in enumerate(cfg.faults):
@@ -415,15 +511,90 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
             (f.kind != "demand_surge" or cfg.family != "figure_eight", f"{where}: a closed network has no inflow"),
             (f.decel > 0 and f.speed_factor > 0 and f.multiplier >= 0 and f.sigma >= 0,
              f"{where}: decel, speed_factor must be > 0 and multiplier, sigma >= 0"),
+            (f.sigma <= MAX_NOISE_SIGMA, f"{where}: sigma must be <= {MAX_NOISE_SIGMA:g} m/s^2 (the std of the "
+             f"noise on applied accelerations), got {f.sigma:g}"),
+            (f.multiplier <= MAX_SURGE_MULTIPLIER, f"{where}: multiplier must be <= {MAX_SURGE_MULTIPLIER:g} "
+             f"(x the inflow), got {f.multiplier:g}"),
         ]
-    if isinstance(cfg.network, GridNetwork):
-        checks.append((cfg.network.rows >= 1 and cfg.network.cols >= 1, "network.rows/cols must be >= 1"))
-    if isinstance(cfg.network, BottleneckNetwork):
-        checks.append((all(n >= 1 for n in cfg.network.lanes), "network.lanes must all be >= 1"))
     for ok, message in checks:
         if not ok:
             raise ConfigError(f"scenario {cfg.id!r}: {message}")
+    if cfg.faults:
+        from mixedautonomy_env.faults import target_problem  # faults imports this module
+
+        problem = target_problem(cfg)
+        if problem:
+            raise ConfigError(f"scenario {cfg.id!r}: {problem}")
+    _warn_late_faults(cfg)
     return cfg
+
+
+# Keys whose value may be infinite ("forever"); everything else must be a finite number.
+_INF_ALLOWED = re.compile(r"^(faults\[\d+\]\.duration|detectors\..*|recovery\..*|sumo\..*)$")
+
+
+def _non_finite(obj: Any, path: str = "") -> typing.Iterator[tuple[str, float]]:
+    """(dotted key, value) of every float field of a config that is NaN or infinite."""
+    for f in dataclasses.fields(obj):
+        key, value = _join(path, f.name), getattr(obj, f.name)
+        items = [(f"{key}[{i}]", v) for i, v in enumerate(value)] if isinstance(value, tuple) else [(key, value)]
+        for k, v in items:
+            if dataclasses.is_dataclass(v):
+                yield from _non_finite(v, k)
+            elif isinstance(v, float) and not math.isfinite(v):
+                yield k, v
+
+
+def _entry_lanes(net: Network) -> tuple[int, int]:
+    """Lanes of the entry edge that ``demand.inflow`` uses and of the merge on-ramp (0: none)."""
+    if isinstance(net, MergeNetwork):
+        return net.highway_lanes, net.merge_lanes
+    if isinstance(net, GridNetwork):
+        return net.lanes, 0
+    if isinstance(net, BottleneckNetwork):
+        return net.lanes[0], 0
+    return 0, 0  # the figure eight is closed
+
+
+def _geometry_checks(net: Network) -> list[tuple[bool, str]]:
+    """Lengths and speed limits > 0, lane and light counts >= 1 (each message names its key)."""
+    lengths = {
+        FigureEightNetwork: ("radius",),
+        MergeNetwork: ("inflow_edge_length", "pre_merge_length", "post_merge_length", "merge_length"),
+        GridNetwork: ("inner_length", "entry_length", "exit_length"),
+        BottleneckNetwork: (),
+    }[type(net)]
+    counts = {
+        FigureEightNetwork: ("lanes",),
+        MergeNetwork: ("highway_lanes", "merge_lanes"),
+        GridNetwork: ("rows", "cols", "lanes"),
+        BottleneckNetwork: (),
+    }[type(net)]
+    out = [(getattr(net, name) > 0, f"network.{name} must be > 0 m, got {getattr(net, name):g}") for name in lengths]
+    out += [(getattr(net, name) >= 1, f"network.{name} must be >= 1, got {getattr(net, name)}") for name in counts]
+    out.append((net.speed_limit > 0, f"network.speed_limit must be > 0 m/s, got {net.speed_limit:g}"))
+    if isinstance(net, BottleneckNetwork):
+        out += [(n >= 1, f"network.lanes[{i}] must be >= 1, got {n}") for i, n in enumerate(net.lanes)]
+        out += [(x > 0, f"network.lengths[{i}] must be > 0 m, got {x:g}") for i, x in enumerate(net.lengths)]
+    if isinstance(net, FigureEightNetwork):
+        out.append((net.resolution >= 2, f"network.resolution must be >= 2 shape points, got {net.resolution}"))
+    if isinstance(net, MergeNetwork):
+        out.append((0 < net.merge_angle < 180, f"network.merge_angle must be within (0, 180) degrees, "
+                    f"got {net.merge_angle:g}"))
+    return out
+
+
+def _warn_late_faults(cfg: ScenarioConfig) -> None:
+    """Warn about faults whose earliest start is after the episode's last step: they never happen."""
+    last = (cfg.horizon - 1) * cfg.step_length  # s after the episode start, of the last env step
+    for i, f in enumerate(cfg.faults):
+        earliest = f.start_window[0] if f.start_window else f.start
+        if f.probability > 0 and earliest > last + 1e-9:
+            key = f"faults[{i}].start_window" if f.start_window else f"faults[{i}].start"
+            warnings.warn(
+                f"scenario {cfg.id!r}: faults[{i}] ({f.kind}) never happens: {key} begins at {earliest:g} s, after "
+                f"the episode's last step at {last:g} s (horizon {cfg.horizon} x {cfg.step_length:g} s)",
+                ConfigWarning, stacklevel=3)
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:

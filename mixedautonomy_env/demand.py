@@ -4,19 +4,23 @@ Humans are SUMO IDM vehicles with Flow's parameters; CAVs are their own vehicle 
 IDM until an agent commands them. Vehicle ids start with their type: ``human...`` or ``cav...``.
 Closed networks (figure eight) place all vehicles at reset and loop them for the whole episode (route
 ``repeat``); open networks insert by flows (``vehsPerHour``). The file is cached under a hash of
-everything that goes into it.
+everything that goes into it, and rewritten whenever its content no longer matches that hash.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from mixedautonomy_env.config import ScenarioConfig, VehicleType
 from mixedautonomy_env.networks import BuiltNetwork, cache_key, cache_root
+
+logger = logging.getLogger(__name__)
 
 LANE_CHANGER_MODE = 1621  # SUMO's default lane-change behaviour, used for lane-changing humans
 
@@ -61,13 +65,23 @@ def build_demand(cfg: ScenarioConfig, net: BuiltNetwork) -> Demand:
     text = _route_xml(cfg, net, types, initial, end)
     key = cache_key(text)
     path = cache_root() / "routes" / f"{cfg.family}-{key}.rou.xml"
-    if not path.exists():
+    if not _holds(path, text):  # missing, truncated or edited: (re)write it atomically
+        if path.exists():
+            logger.warning("route cache file %s does not match its content hash; rewriting it", path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{id(text)}.tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.{id(text)}.tmp")
         tmp.write_text(text)
         tmp.replace(path)
     modes = {name: (vt.speed_mode, vt.lane_change_mode) for name, vt in types.items()}
     return Demand(path, initial, modes)
+
+
+def _holds(path: Path, text: str) -> bool:
+    """Whether the cached route file holds exactly ``text`` (its name is the hash of that text)."""
+    try:
+        return path.read_text() == text
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def _spread(n_total: int, n_cav: int) -> set[int]:

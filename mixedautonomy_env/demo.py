@@ -9,7 +9,6 @@ the no-recovery reference on one episode.
 from __future__ import annotations
 
 import argparse
-import math
 
 import mixedautonomy_env as ma
 from mixedautonomy_env.metrics import EXTRA, METRICS
@@ -42,7 +41,7 @@ def run_demo(scenario: str, seed: int, stall_at: float, horizon: int | None) -> 
     print("\nepisode metrics:")
     for name, unit in {**METRICS, **EXTRA}.items():
         value = summary[name]
-        shown = "n/a" if isinstance(value, float) and math.isnan(value) else f"{value:.4g}"
+        shown = "n/a" if value is None else f"{value:.4g}"
         print(f"  {name:24s} {shown:>10s}  {unit}")
     env.close()
     return summary

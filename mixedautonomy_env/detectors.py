@@ -6,6 +6,14 @@
   yellow). Active while such a vehicle exists; an event when a vehicle first qualifies.
 * ``throughput_drop``: outflow over the last ``throughput_window`` s below ``throughput_fraction``
   x the fault-free ``reference_outflow`` (veh/h). Active while below; an event at each onset.
+* ``stuck_light``: a traffic light shows the same signal string for more than ``light_stuck_time``
+  s, longer than any phase of its programme can last (netconvert's static programme on the grid:
+  38 s green, 7 s yellow; with ``control.light_action = "programme"`` agents may stretch a green to
+  ``control.max_green`` = 60 s, hence 70 s). Only lights that run their programme are watched: a
+  light held by the agents (``light_action = "switch"`` under agent control) may legitimately keep
+  its state, so its clock restarts while it is held. Catches a ``signal_failure`` within one cycle
+  (90 s), where ``slow_vehicle`` waits ``red_wait_limit`` s at the red. Active while such a light
+  exists; an event when a light first qualifies (again after it has changed state).
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ from dataclasses import dataclass
 from mixedautonomy_env.config import Detectors as DetectorConfig
 from mixedautonomy_env.simulation import NetworkInfo, Snapshot
 
-DETECTIONS = ("crash", "slow_vehicle", "throughput_drop")
+DETECTIONS = ("crash", "slow_vehicle", "throughput_drop", "stuck_light")
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,7 @@ class FaultDetectors:
         self.cfg = cfg
         self._dt = step_length
         self._red = red_links(info)
+        self._lights = info.lights
         n = max(1, round(cfg.throughput_window / step_length))
         self._window: deque[int] = deque(maxlen=n)
         self._window_s = n * step_length
@@ -57,6 +66,8 @@ class FaultDetectors:
         self._crashed: set[frozenset[str]] = set()
         self._window.clear()
         self._dropping = False
+        self._light_since: list[tuple[str, float]] = []  # per light: (state, episode time it was first seen)
+        self._fired_lights: set[int] = set()
 
     def _held_by_light(self, lane: str, states: tuple[str, ...]) -> bool:
         lights = self._red.get(lane)
@@ -64,9 +75,10 @@ class FaultDetectors:
             return False
         return all(states[i][k] in "rRyYu" for i, links in lights for k in links)
 
-    def step(self, t: float, snap: Snapshot) -> tuple[list[FaultEvent], bool]:
+    def step(self, t: float, snap: Snapshot, lights_held: bool = False) -> tuple[list[FaultEvent], bool]:
         """Events that fired in the step that ended at episode time ``t`` (s), and whether any
-        detector is active now."""
+        detector is active now. ``lights_held``: the agents held the lights in this step (then no
+        light counts as stuck)."""
         events: list[FaultEvent] = []
         active = False
         if self.cfg.crash:
@@ -78,7 +90,35 @@ class FaultDetectors:
                     events.append(FaultEvent("crash", t, f"{c.lane}@{c.pos:.1f}", (c.collider, c.victim), c.kind))
         active |= self._slow(t, snap, events)
         active |= self._throughput(t, snap, events)
+        active |= self._stuck_lights(t, snap, events, lights_held)
         return events, active
+
+    def _stuck_lights(self, t: float, snap: Snapshot, events: list[FaultEvent], held: bool) -> bool:
+        """A light's clock starts when its state changes (or its agents let it go); the state was
+        shown since the start of that step, so it has been shown ``t - since + dt`` s."""
+        states = snap.light_state
+        if not states:
+            return False
+        since = self._light_since
+        if held or len(since) != len(states):
+            self._light_since = [(s, t) for s in states]
+            self._fired_lights.clear()
+            return False
+        limit, active = self.cfg.light_stuck_time, False
+        for i, state in enumerate(states):
+            shown, start = since[i]
+            if state != shown:
+                since[i] = (state, t)
+                self._fired_lights.discard(i)
+                continue
+            shown_for = t - start + self._dt
+            if shown_for > limit + 1e-9:
+                active = True
+                if i not in self._fired_lights:
+                    self._fired_lights.add(i)
+                    events.append(FaultEvent("stuck_light", t, self._lights[i], (),
+                                             f"{state} shown for {shown_for:g} s > {limit:g} s"))
+        return active
 
     def _slow(self, t: float, snap: Snapshot, events: list[FaultEvent]) -> bool:
         """Slow spells restart when a vehicle starts or stops waiting at a light."""

@@ -4,17 +4,24 @@ Agents: ``cav_0 .. cav_{n-1}`` (fixed CAV slots) and ``tl_0 .. tl_{m-1}`` (traff
 alive for the whole episode (``possible_agents == agents`` after reset). An empty CAV slot observes
 zeros (``present`` = 0) and its action is ignored.
 
-Actions: a CAV gives its acceleration in m/s^2, shape (1,); values outside
-[-max_decel, max_accel] are clipped to the bounds. A light gives 0 (keep) or 1 (switch through
-yellow). Agents left out of the action dict keep their nominal behaviour (SUMO car-following, the
-light's current state). Wrong shapes or dtypes, NaN/inf and unknown agents raise ``ValueError``
-or ``TypeError``.
+Actions: a CAV gives an acceleration in m/s^2, shape (1,); values outside
+[-max_decel, max_accel] are clipped to the bounds. With ``control.cav_action = "residual"`` (the
+default) it is added on top of the CAV's own IDM car following, and the CAV may then drive faster
+than IDM up to the lane's speed and a safety envelope behind its leader (see
+:func:`~mixedautonomy_env.simulation.safe_speed`), except near junctions with foes and where SUMO's
+own speed is lower, where SUMO's cap stays and a residual can only slow it down; 0.0 is no command
+at all, so an all-zeros policy is exactly the nominal run. With ``"absolute"`` it is the CAV's whole
+acceleration as in Flow, capped at SUMO's IDM safe speed (so it can brake but not exceed IDM).
+A light gives 0 (keep) or 1 (switch through yellow). Agents left out of the action dict keep their
+nominal behaviour (SUMO car-following, the light's current state). Wrong shapes or dtypes, NaN/inf
+and unknown agents raise ``ValueError`` or ``TypeError``.
 
 Every agent gets the shared team reward; episodes truncate at the scenario's horizon.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import warnings
@@ -36,16 +43,16 @@ from mixedautonomy_env.config import (
     merge_tables,
     validate_scenario,
 )
-from mixedautonomy_env.demand import build_demand
+from mixedautonomy_env.demand import build_demand, vehicle_types
 from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
 from mixedautonomy_env.faults import Injection, Injectors
-from mixedautonomy_env.lights import LightController, LightLayout
+from mixedautonomy_env.lights import LightController, LightLayout, PhaseCommands, programme_commands
 from mixedautonomy_env.metrics import EpisodeMetrics, fuel_density
 from mixedautonomy_env.networks import build_network
-from mixedautonomy_env.recovery import RecoveryTracker
-from mixedautonomy_env.rewards import OutflowWindow, team_reward
+from mixedautonomy_env.recovery import RecoveryTracker, Twin
+from mixedautonomy_env.rewards import OutflowWindow, relative_gap, team_reward
 from mixedautonomy_env.scenarios import load_scenario
-from mixedautonomy_env.simulation import NetworkInfo, Snapshot, StepRequest, open_simulation
+from mixedautonomy_env.simulation import CarFollowing, NetworkInfo, Snapshot, StepRequest, open_simulation
 from mixedautonomy_env.slots import SlotTable
 
 logger = logging.getLogger(__name__)
@@ -88,11 +95,15 @@ class MixedAutonomyEnv(ParallelEnv):
         spec = self._network.spec
         self._n_cav, self._n_tl = cfg.control.cav_slots, len(spec.lights)
         self.possible_agents = [f"cav_{i}" for i in range(self._n_cav)] + [f"tl_{i}" for i in range(self._n_tl)]
+        # agent name -> (is a CAV, index): exact names only ("cav_00" or non-ASCII digits are unknown agents)
+        self._agent_index = {a: (i < self._n_cav, i if i < self._n_cav else i - self._n_cav)
+                             for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         cav_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.CAV_FEATURES),), np.float32)
         tl_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.LIGHT_FEATURES),), np.float32)
         cav_act = gymnasium.spaces.Box(-cfg.control.max_decel, cfg.control.max_accel, (1,), np.float32)
-        tl_act = gymnasium.spaces.Discrete(2)
+        self._programme = cfg.control.light_action == "programme"
+        tl_act = gymnasium.spaces.Discrete(3 if self._programme else 2)
         self.observation_spaces = {a: cav_obs if a.startswith("cav") else tl_obs for a in self.possible_agents}
         self.action_spaces = {a: cav_act if a.startswith("cav") else tl_act for a in self.possible_agents}
         self.state_space = gymnasium.spaces.Box(0.0, 1.0, (state_size(cfg),), np.float32)
@@ -110,11 +121,18 @@ class MixedAutonomyEnv(ParallelEnv):
         self._episode_start = cfg.sim_step + cfg.warmup_steps * cfg.step_length
         self._episode_end = self._episode_start + cfg.horizon * cfg.step_length
         self._actions = cfg.control.actions
+        self._residual = cfg.control.cav_action == "residual"
+        self._car_following = {name: CarFollowing(vt.accel, vt.decel, vt.emergency_decel, vt.tau, vt.min_gap, vt.delta)
+                               for name, vt in vehicle_types(cfg).items()}  # IDM of residual CAV actions
         self._injectors = Injectors(cfg, spec, self._demand.modes)
         self._recovery = RecoveryTracker(cfg.recovery, cfg.step_length)
+        # the fault-free twin (see _fault_free_twin): computed only where windows or the reward use it
+        self._use_twin = cfg.recovery.reference == "twin" or cfg.reward.twin_gap_weight > 0
+        self._twin_config = dataclasses.replace(cfg, faults=())  # the twin's part of the cache key
+        self._twins: dict[tuple[ScenarioConfig, int], Twin] = {}  # (config without faults, SUMO seed) -> twin
         self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class))
         self._detectors: FaultDetectors | None = None
-        self._lights_held = False  # lights under agent control (else their own programme)
+        self._lights_held = False  # lights held by the agents (light_action "switch"), else on their programme
         self._mean_speed = 0.0
         self.fault_log: list[FaultEvent] = []  # this episode's detections
         self.last_episode: dict[str, float] | None = None  # metrics of the last finished episode
@@ -131,26 +149,48 @@ class MixedAutonomyEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """Start a new episode; ``seed`` makes it reproducible (None continues the env's RNG)."""
+        """Start a new episode; ``seed`` makes it reproducible (None continues the env's RNG).
+
+        ``seed`` is a non-negative integer (Python or numpy; ``np.int64(3)`` is the same episode as ``3``);
+        a bool is a TypeError, a negative value a ValueError. If the SUMO worker process of this env has
+        died, reset starts a new one. If the cached network or route file was deleted since the env was
+        built, reset rebuilds it transparently (same path; see :func:`~mixedautonomy_env.networks.build_network`).
+        """
         if options:
             warnings.warn(f"reset options are not used by this environment: {sorted(options)}", stacklevel=2)
+        if seed is not None:
+            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+                raise TypeError(f"reset(seed=...) must be a non-negative integer or None, got "
+                                f"{type(seed).__name__} {seed!r}")
+            if seed < 0:
+                raise ValueError(f"reset(seed=...) must be a non-negative integer or None, got {seed}")
+            seed = int(seed)
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
         sumo_seed, fault_seed, noise_seed = (int(x) for x in self._np_random.integers(0, 2**31 - 1, 3))
+        if self._sim is not None and not self._sim.in_process and not self._sim.alive:
+            logger.warning("%s: the SUMO worker process had exited; starting a new one", self.config.id)
+            self._sim.close()
+            self._sim = None
+        if not (self._network.net_file.is_file() and self._demand.route_file.is_file()):
+            self._network = build_network(self.config.network)  # same geometry, same cache path
+            self._demand = build_demand(self.config, self._network)
         if self._sim is None:
             self._sim = open_simulation()
         cfg = self.config
-        self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, list(self._approaches()),
+        twin = self._fault_free_twin(sumo_seed, noise_seed) if self._use_twin else None
+        self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(),
                                      cfg.sim_step, (self._episode_start, self._episode_end),
-                                     cfg.detectors.slow_speed, noise_seed)
+                                     cfg.detectors.slow_speed, noise_seed, self._car_following)
         if self._lights is None:
             self._setup_static(self._info)
         for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
                      self._metrics):
             part.reset()
+        self._recovery.reset(twin)
         self._injectors.reset(np.random.default_rng(fault_seed))
         self.fault_log = []
-        self._lights_held = self._actions == "always"
+        self._lights_held = self._actions == "always" and not self._programme
         first = StepRequest(light_states=self._lights.initial_states() if self._lights_held else {}, substeps=1)
         snap = self._sim.step(first)
         self._check_inserted(snap)
@@ -177,22 +217,35 @@ class MixedAutonomyEnv(ParallelEnv):
             accel = {}
         for vid in faults.blocked:
             accel.pop(vid, None)
-        light_states, light_programs = self._light_commands(under_control, switch, faults.frozen, faults.released)
-        req = StepRequest(accel=accel, light_states=light_states, light_programs=light_programs, calls=faults.calls,
+        if self._programme:
+            light_states, light_programs = {}, {self._lights.layout.ids[i]: "0" for i in faults.released}
+            timing = programme_commands(switch if under_control else np.zeros(self._n_tl, np.int64), self._lights,
+                                        faults.frozen, cfg.control.min_green, cfg.control.max_green, dt)
+        else:
+            light_states, light_programs = self._light_commands(under_control, switch == 1, faults.frozen,
+                                                                faults.released)
+            timing = PhaseCommands({}, ())
+        residual, accel = (accel, {}) if self._residual else ({}, accel)
+        req = StepRequest(accel=accel, residual=residual, light_states=light_states, light_programs=light_programs,
+                          light_extend=timing.extend, light_end=timing.end, calls=faults.calls,
                           noise_sigma=faults.noise_sigma, substeps=cfg.sims_per_step)
         snap = self._advance(req)
         self._snap = snap
         self._t += 1
         t = self._t * dt
-        events, active = self._detectors.step(t, snap)
+        events, active = self._detectors.step(t, snap, self._lights_held)
         self.fault_log.extend(events)
         if len(snap.speed):
             self._mean_speed = float(snap.speed.mean())
         self._recovery.step(t, self._mean_speed, events[0].kind if events else None, active)
+        twin = self._recovery.twin
+        twin_speed = float(twin.speed[min(self._t, len(twin.speed)) - 1]) if twin is not None else None
         rows = self._update_slots(snap)
-        reward, terms = self._reward(snap, rows)
         crashes = sum(e.kind == "crash" for e in events)
-        self._metrics.add(snap, reward, crashes, len(events), under_control)
+        reward, terms = self._reward(snap, rows, crashes,
+                                     relative_gap(self._mean_speed, twin_speed) if twin is not None else 0.0)
+        self._metrics.add(snap, reward, crashes, len(events), under_control,
+                          max(twin_speed - self._mean_speed, 0.0) if twin is not None else None)
         truncated = self._t >= cfg.horizon
         obs = self._observe(snap, rows)
         rewards = dict.fromkeys(self.agents, reward)
@@ -217,9 +270,15 @@ class MixedAutonomyEnv(ParallelEnv):
         """This episode's recovery windows."""
         return list(self._recovery.windows)
 
+    @property
+    def twin(self) -> Twin | None:
+        """This episode's fault-free twin (None where neither ``recovery.reference = "twin"`` nor
+        ``reward.twin_gap_weight`` uses it)."""
+        return self._recovery.twin
+
     def _light_commands(self, under_control: bool, switch: np.ndarray, frozen: set[int], released: set[int]
                         ) -> tuple[dict[str, str], dict[str, str]]:
-        """Signal strings to set and lights to hand back to their programme this step."""
+        """light_action "switch": signal strings to set and lights to hand back to their programme."""
         if not self._n_tl:
             return {}, {}
         ids, shown = self._lights.layout.ids, self._snap.light_state
@@ -289,9 +348,46 @@ class MixedAutonomyEnv(ParallelEnv):
             "--collision.check-junctions", "true",
         ]
 
-    def _approaches(self):
+    def _fault_free_twin(self, sumo_seed: int, noise_seed: int) -> Twin:
+        """The fault-free twin of the episode about to start: the same route file and SUMO seed with
+        no faults (hence no sensor noise) and nominal control - exactly the requests of a
+        ``control.actions = "never"``, ``faults = []`` episode - run for the warm-up and the horizon
+        on this env's own simulation (libsumo holds one per process), which reset then starts again
+        for the real episode. SUMO restarts from its seed, so the real episode is the same with or
+        without a twin before it. Cached per (config without faults, SUMO seed), at most
+        :data:`TWIN_CACHE` entries: a repeated seed costs nothing, a new one a nominal episode of
+        SUMO steps and snapshots (no actions, observations or rewards): measured +0.5-0.8 x a nominal
+        reset + episode in-process, +40-46% of a random-action one; about twice that through a
+        worker (one pipe round trip per step)."""
+        key = (self._twin_config, sumo_seed)
+        twin = self._twins.get(key)
+        if twin is not None:
+            return twin
+        cfg = self.config
+        self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
+                        (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed)
+        snap = self._sim.step(StepRequest(substeps=1))
+        self._check_inserted(snap)
+        for _ in range(cfg.warmup_steps):
+            snap = self._sim.step(StepRequest(substeps=cfg.sims_per_step))
+        mean = float(snap.speed.mean()) if len(snap.speed) else 0.0  # as step() tracks _mean_speed
+        speed, arrivals = np.empty(cfg.horizon), np.empty(cfg.horizon, np.int64)
+        for k in range(cfg.horizon):
+            snap = self._sim.step(StepRequest(substeps=cfg.sims_per_step))
+            if len(snap.speed):
+                mean = float(snap.speed.mean())
+            speed[k], arrivals[k] = mean, len(snap.arrived)
+        speed.flags.writeable = arrivals.flags.writeable = False
+        twin = Twin(speed, arrivals)
+        if len(self._twins) >= TWIN_CACHE:
+            del self._twins[next(iter(self._twins))]  # the oldest
+        self._twins[key] = twin
+        return twin
+
+    def _approaches(self) -> dict[str, tuple[str, str, str, str]]:
+        """Each light's approach edges (W, S, E, N), in the agents' light order (tl_i = spec.lights[i])."""
         spec = self._network.spec
-        return (spec.approaches[tl] for tl in spec.lights)
+        return {tl: spec.approaches[tl] for tl in spec.lights}
 
     def _setup_static(self, info: NetworkInfo) -> None:
         spec = self._network.spec
@@ -341,23 +437,24 @@ class MixedAutonomyEnv(ParallelEnv):
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict of agent -> action, got {type(actions).__name__}")
         accel: dict[str, float] = {}
-        switch = np.zeros(self._n_tl, dtype=bool)
+        switch = np.zeros(self._n_tl, dtype=np.int64)
+        n_light = 3 if self._programme else 2
         lo, hi = -self.config.control.max_decel, self.config.control.max_accel
-        slots = self._slots.slots
+        slots, index = self._slots.slots, self._agent_index
         for agent, action in actions.items():
-            kind, _, index = str(agent).partition("_")
-            i = int(index) if index.isdigit() else -1
-            if kind == "cav" and 0 <= i < self._n_cav:
+            cav, i = index.get(agent, _UNKNOWN_AGENT)
+            if cav:
                 if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
                     a = float(action[0])  # fast path for the common case
                     if not math.isfinite(a):
                         raise ValueError(f"action for {agent} is {a}; accelerations must be finite (m/s^2)")
                 else:
                     a = _accel_value(agent, action)
-                if slots[i] is not None:
+                if slots[i] is not None and (a != 0.0 or not self._residual):  # residual 0: no command
                     accel[slots[i]] = min(max(a, lo), hi)
-            elif kind == "tl" and 0 <= i < self._n_tl:
-                switch[i] = action == 1 if type(action) in _INTS and 0 <= action <= 1 else _switch_value(agent, action)
+            elif cav is False:
+                ok = type(action) in _INTS and 0 <= action < n_light
+                switch[i] = action if ok else _light_value(agent, action, n_light)
             else:
                 raise ValueError(f"action for unknown agent {agent!r}; this scenario's agents are "
                                  f"{_agent_range(self.possible_agents)}")
@@ -377,12 +474,15 @@ class MixedAutonomyEnv(ParallelEnv):
             out.update(zip(self.possible_agents[self._n_cav:], tl))
         return out
 
-    def _reward(self, snap: Snapshot, rows: np.ndarray) -> tuple[float, dict[str, float]]:
+    def _reward(self, snap: Snapshot, rows: np.ndarray, crashes: int = 0, twin_gap: float = 0.0
+                ) -> tuple[float, dict[str, float]]:
+        """The team reward (:func:`~mixedautonomy_env.rewards.team_reward`): ``crashes`` this step
+        (crash detections), ``twin_gap`` the relative speed gap to the fault-free twin."""
         outflow = self._outflow.vph()
         used = rows[rows >= 0]
         speeds, gaps = snap.cav_speed[used], snap.cav_leader_gap[used]
         return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,
-                           self._entry_lanes, speeds, gaps)
+                           self._entry_lanes, speeds, gaps, crashes, twin_gap)
 
     def _agent_info(self, agent: str, rows: np.ndarray, terms: dict[str, float], under_control: bool,
                     events: tuple[FaultEvent, ...]) -> dict[str, Any]:
@@ -394,6 +494,8 @@ class MixedAutonomyEnv(ParallelEnv):
 
 
 _INTS = (int, np.int64, np.int32)
+TWIN_CACHE = 256  # fault-free twins kept per env (one per SUMO seed; ~16 kB each at 1000 steps)
+_UNKNOWN_AGENT = (None, -1)  # _parse_actions: not one of the env's agent names
 
 
 def _agent_range(agents: list[str]) -> str:
@@ -424,17 +526,21 @@ def _accel_value(agent: str, action: Any) -> float:
     return value
 
 
-def _switch_value(agent: str, action: Any) -> bool:
-    """Keep (0) or switch (1) from a light action: an integer, or an integer array of shape () or (1,)."""
+_LIGHT_MEANING = {2: "0 (keep) or 1 (switch)", 3: "0 (follow the programme), 1 (extend green) or 2 (end green)"}
+
+
+def _light_value(agent: str, action: Any, n: int) -> int:
+    """A light action 0..n-1 from an integer, or an integer array of shape () or (1,)."""
     if isinstance(action, np.ndarray):
         if action.shape not in ((), (1,)) or action.dtype.kind not in "iu":
-            raise TypeError(f"action for {agent} must be an integer 0 or 1, got array {action.dtype} {action.shape}")
+            raise TypeError(f"action for {agent} must be an integer {_LIGHT_MEANING[n]}, got array "
+                            f"{action.dtype} {action.shape}")
         action = action.reshape(-1)[0]
     if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
-        raise TypeError(f"action for {agent} must be an integer 0 (keep) or 1 (switch), got {action!r}")
-    if action not in (0, 1):
-        raise ValueError(f"action for {agent} must be 0 (keep) or 1 (switch), got {action}")
-    return bool(action)
+        raise TypeError(f"action for {agent} must be an integer {_LIGHT_MEANING[n]}, got {action!r}")
+    if not 0 <= action < n:
+        raise ValueError(f"action for {agent} must be {_LIGHT_MEANING[n]}, got {action}")
+    return int(action)
 
 
 def _resolve_config(scenario: str | ScenarioConfig, overrides: Mapping[str, Any]) -> ScenarioConfig:

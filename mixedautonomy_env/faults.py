@@ -19,12 +19,18 @@ Agents' commands never override a faulted vehicle or light. Same seed, same faul
 
 from __future__ import annotations
 
+import difflib
+import math
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 
 from mixedautonomy_env.config import FaultSpec, ScenarioConfig
-from mixedautonomy_env.networks import NetworkSpec
+from mixedautonomy_env.demand import _flows, episode_seconds, initial_vehicles
+from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec, build_spec
 from mixedautonomy_env.simulation import Snapshot
 
 VEHICLE_FAULTS = ("stall", "hard_brake", "aggressive_driver")
@@ -226,11 +232,110 @@ class Injectors:
 def _entry_rates(cfg: ScenarioConfig, spec: NetworkSpec) -> dict[str, tuple[str, float, float]]:
     """Entry route -> (role, inflow veh/h, depart speed m/s) of an open network."""
     d = cfg.demand
-    if spec.family == "grid":
-        return {route: (route, d.inflow, d.depart_speed) for route in spec.entries}
+    if spec.family == "grid":  # role: the direction the entry serves (eastbound "bot", westbound "top" rows)
+        return {route: ("east_west" if route.startswith(("route_bot", "route_top")) else "north_south",
+                        d.inflow, d.depart_speed) for route in spec.entries}
     out = {}
     if "main" in spec.entries:
         out[spec.entries["main"]] = ("main", d.inflow, d.depart_speed)
     if "ramp" in spec.entries and d.ramp_inflow > 0:
         out[spec.entries["ramp"]] = ("ramp", d.ramp_inflow, d.ramp_depart_speed)
     return out
+
+
+# -- config-time validation of fault targets ------------------------------------------------------
+_VEHICLE_ID = re.compile(r"^(?P<prefix>[A-Za-z0-9_]+)\.(?P<n>0|[1-9][0-9]*)$")  # "<flow or init>.<n>"
+_LIGHT_ID = re.compile(r"^tl_(0|[1-9][0-9]*)$")
+
+
+def target_problem(cfg: ScenarioConfig) -> str | None:
+    """Why a fault of ``cfg``'s schedule has a ``target`` that can match nothing, else None.
+
+    The legitimate targets per kind, as :class:`Injectors` picks them:
+
+    * ``stall``, ``hard_brake``: "any", "human", "cav" (when the scenario has such vehicles) or a
+      vehicle id the demand can produce: ``human_init.<k>`` / ``cav_init.<k>`` (placed at reset),
+      ``<flow>.<n>`` of an inflow (e.g. ``human_main.3``, ``cav_main.0``, ``human_ramp.1``,
+      ``human_route_bot0_0.2``; n below the flow's vehicle count) and ``human_surge.<n>`` /
+      ``cav_surge.<n>`` when a demand_surge is scheduled. Agent names (``cav_0``) are not vehicle ids.
+    * ``aggressive_driver``: always a human: "any" or "human".
+    * ``signal_failure``: "any", "any_light" or "tl_<i>" for one of the scenario's lights.
+    * ``demand_surge``: "all", "any", an entry role ("main"; "ramp" when it has an inflow; on the grid
+      "east_west" or "north_south") or an entry route.
+    * ``sensor_noise``: every vehicle: "any" or "all".
+    """
+    spec = build_spec(cfg.network)
+    vehicles = None
+    for i, f in enumerate(cfg.faults):
+        where, t = f"faults[{i}] ({f.kind}): target {f.target!r}", f.target
+        if f.kind in VEHICLE_FAULTS:
+            vehicles = vehicles or _vehicle_ids(cfg, spec)
+            rules = ("any", "human") if f.kind == "aggressive_driver" else ("any", "human", "cav")
+            if t in rules:
+                if not vehicles[t]:
+                    return f"{where} matches no vehicle: this scenario has no {t} vehicles"
+                continue
+            if f.kind != "aggressive_driver" and _known_vehicle(t, vehicles):
+                continue
+            names = ", ".join(repr(r) for r in rules)
+            ids = "" if f.kind == "aggressive_driver" else f" or a vehicle id such as {_examples(vehicles)}"
+            hint = " (agent names are not vehicle ids)" if re.fullmatch(r"(cav|tl)_\d+", t) else ""
+            return f"{where} matches no vehicle{hint}{_close(t, rules)}; use {names}{ids}"
+        if f.kind == "signal_failure":
+            n = len(spec.lights)
+            if t in ("any", "any_light") or (_LIGHT_ID.match(t) and int(t[3:]) < n):
+                continue
+            return (f"{where} matches no traffic light{_close(t, ('any_light',))}; use 'any_light' or one of "
+                    f"tl_0..tl_{n - 1}")
+        if f.kind == "demand_surge":
+            entries = _entry_rates(cfg, spec)
+            names = sorted({"all", "any", *entries, *(role for role, _, _ in entries.values())})
+            if t not in names:
+                return f"{where} matches no entry with an inflow{_close(t, names)}; use one of {', '.join(names)}"
+        if f.kind == "sensor_noise" and t not in ("any", "all"):
+            return f"{where}: sensor noise acts on every vehicle; use 'any' or 'all'"
+    return None
+
+
+def _vehicle_ids(cfg: ScenarioConfig, spec: NetworkSpec) -> dict[str, object]:
+    """What vehicles the demand can produce: ``human``/``cav``/``any`` flags, the exact initial ids,
+    the flows (id prefix -> vehicle count) and the surge prefixes (unbounded)."""
+    net = BuiltNetwork(spec, Path(), "")
+    initial = {v.id: v.type for v in initial_vehicles(cfg, net)}
+    flows: dict[str, tuple[str, int]] = {}  # flow id -> (vehicle type, most vehicles it can insert)
+    end = episode_seconds(cfg) + 1.0
+    for row in _flows(cfg, net, end):  # the rows of the route file, so ids never drift from demand.py
+        el = ElementTree.fromstring(row)
+        flows[el.get("id")] = (el.get("type"), math.ceil(float(el.get("vehsPerHour")) * end / 3600.0) + 1)
+    surge: dict[str, str] = {}
+    if any(f.kind == "demand_surge" and f.probability > 0 and f.multiplier > 1 for f in cfg.faults):
+        entries = _entry_rates(cfg, spec)
+        surge["human_surge"] = "human"
+        if cfg.demand.cav_share > 0 and any(role != "ramp" for role, _, _ in entries.values()):
+            surge["cav_surge"] = "cav"
+    types = {*initial.values(), *(vt for vt, _ in flows.values()), *surge.values()}
+    human = bool(types - {"cav"})
+    return {"human": human, "cav": "cav" in types, "any": bool(types), "initial": initial, "flows": flows,
+            "surge": surge}
+
+
+def _known_vehicle(target: str, vehicles: dict) -> bool:
+    if target in vehicles["initial"]:
+        return True
+    m = _VEHICLE_ID.match(target)
+    if not m:
+        return False
+    prefix, n = m["prefix"], int(m["n"])
+    if prefix in vehicles["flows"]:
+        return n < vehicles["flows"][prefix][1]
+    return prefix in vehicles["surge"]
+
+
+def _examples(vehicles: dict) -> str:
+    out = list(vehicles["initial"])[:1] + [f"{flow}.0" for flow in list(vehicles["flows"])[:2]]
+    return ", ".join(out) or "human_init.0"
+
+
+def _close(target: str, options) -> str:
+    near = difflib.get_close_matches(target, list(options), n=1)
+    return f" (did you mean {near[0]!r}?)" if near else ""

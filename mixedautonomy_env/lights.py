@@ -1,9 +1,18 @@
-"""Traffic-light switching as in Flow's grid: keep, or switch through yellow.
+"""Traffic-light actions: programme-relative timing (the default) or Flow's keep/switch.
 
-A light shows green for one of two directions (0 = north-south, 1 = east-west). ``switch`` sets
-yellow on the green links for ``yellow_time`` seconds, then green for the other direction; a switch
-asked for during yellow is ignored. There is no all-red phase and no minimum green (Flow's rules).
-Pure state, no SUMO: the env sends the returned signal strings to the simulation.
+A light shows green for one of two directions (0 = north-south, 1 = east-west).
+
+``control.light_action = "programme"`` (default): the light always runs its own programme (netconvert's
+static cycle); an agent may only re-time it - 0 follow the programme, 1 extend the current green,
+2 end it early (after a minimum green) - so the zero action is exactly the no-recovery behaviour and
+yellow is always the programme's (:func:`programme_commands`).
+
+``control.light_action = "switch"`` (Flow's grid): agents hold the lights and give keep (0) or switch
+(1); a switch sets yellow on the green links for ``yellow_time`` seconds, then green for the other
+direction; a switch asked for during yellow is ignored; no all-red phase, no minimum green
+(:class:`LightController.command`).
+
+Pure state, no SUMO: the env sends the returned commands to the simulation.
 """
 
 from __future__ import annotations
@@ -99,3 +108,37 @@ class LightController:
         for i in np.flatnonzero(np.asarray(switch, bool) & ~self.yellow):
             out[self.layout.ids[i]] = self.layout.yellow(i, int(self.direction[i]))
         return out
+
+
+# -- programme-relative actions (the default): the zero action keeps the light's own programme ------
+FOLLOW, EXTEND, END_GREEN = 0, 1, 2  # light actions in ``control.light_action = "programme"``
+
+
+@dataclass(frozen=True)
+class PhaseCommands:
+    """Changes to the programmes' timing for one env step: lights whose current green must last at
+    least ``extend`` s more, and lights whose green ends now (the programme's yellow follows)."""
+
+    extend: dict[str, float]
+    end: tuple[str, ...]
+
+
+def programme_commands(actions: np.ndarray, lights: LightController, skip: set[int], min_green: float,
+                       max_green: float, step: float) -> PhaseCommands:
+    """Timing changes asked by programme-relative light actions (``FOLLOW``/``EXTEND``/``END_GREEN``).
+
+    ``EXTEND`` keeps the current green for this step, while it has shown less than ``max_green`` s;
+    ``END_GREEN`` ends it once it has shown ``min_green`` s. Yellow, its duration and the next green
+    are the programme's; during yellow every action is ignored, and so is any action for a light in
+    ``skip`` (a failed light). ``FOLLOW`` changes nothing, so all-zero actions run the programme exactly.
+    Times in s; ``step`` is the env step length.
+    """
+    acts = np.asarray(actions)
+    green = ~lights.yellow
+    for i in skip:
+        green[i] = False
+    ids = lights.layout.ids
+    may_extend = green & (acts == EXTEND) & (lights.timer + step <= max_green + 1e-9)
+    extend = {ids[i]: step for i in np.flatnonzero(may_extend)}
+    end = tuple(ids[i] for i in np.flatnonzero(green & (acts == END_GREEN) & (lights.timer >= min_green - 1e-9)))
+    return PhaseCommands(extend, end)

@@ -26,6 +26,8 @@ METRICS: dict[str, str] = {
     "co2_g_per_km": "g/km",
     "fuel_ml_per_km": "ml/km",
     "speed_cv": "std / mean of speeds",
+    "window_s": "s inside recovery windows (open ones to the horizon)",
+    "twin_speed_gap_kmh": "km/h, mean over steps of max(twin - network mean speed, 0)",
 }
 EXTRA: dict[str, str] = {
     "departed": "vehicles that entered during the episode",
@@ -59,8 +61,14 @@ class EpisodeMetrics:
         self.backlog = 0
         self._n = 0
         self._sum = self._sum_sq = 0.0
+        self._gap_sum, self._gap_steps = 0.0, 0
 
-    def add(self, snap: Snapshot, reward: float, crashes: int, detections: int, under_control: bool) -> None:
+    def add(self, snap: Snapshot, reward: float, crashes: int, detections: int, under_control: bool,
+            twin_gap: float | None = None) -> None:
+        """One env step; ``twin_gap`` is max(twin - network mean speed, 0) in m/s (None: no twin)."""
+        if twin_gap is not None:
+            self._gap_sum += twin_gap
+            self._gap_steps += 1
         self.steps += 1
         self.ret += reward
         self.departed += len(snap.departed)
@@ -74,24 +82,34 @@ class EpisodeMetrics:
         self._sum += float(v.sum())
         self._sum_sq += float(np.dot(v, v))
 
-    def summary(self, totals: dict[str, float], recovery: dict[str, float], injected: int) -> dict[str, float]:
-        """The episode's metrics; ``totals`` are SUMO's CO2/fuel (mg) and distance (m)."""
+    def summary(self, totals: dict[str, float], recovery: dict[str, float | None], injected: int
+                ) -> dict[str, float | None]:
+        """The episode's metrics; ``totals`` are SUMO's CO2/fuel (mg) and distance (m).
+
+        A metric with no value in this episode (no inflow on the closed figure eight, no closed
+        recovery window, no vehicle-km, no fault-free twin computed) is ``None``, never NaN: equal
+        seeds give summaries that compare equal, and they serialise to JSON ``null``.
+        ``recovery`` is :meth:`RecoveryTracker.summary` (ttr_s, nsr, unrecovered, window_s).
+        ``twin_speed_gap_kmh`` uses the network mean speed of each step (the mean over the vehicles
+        then in the network), not the vehicle-weighted ``mean_speed_kmh``.
+        """
         hours = self.steps * self._dt / 3600.0
-        mean = self._sum / self._n if self._n else math.nan
-        var = self._sum_sq / self._n - mean**2 if self._n else math.nan
+        mean = self._sum / self._n if self._n else None
+        var = self._sum_sq / self._n - mean**2 if mean is not None else None
         km = totals["distance_m"] / 1000.0
         inflow, outflow = self.departed / hours, self.arrived / hours
         return {
             "crashes": self.crashes,
             "inflow_vph": inflow,
             "outflow_vph": outflow,
-            "throughput_efficiency": outflow / inflow if inflow > 0 else math.nan,
-            "mean_speed_kmh": 3.6 * mean,
+            "throughput_efficiency": outflow / inflow if inflow > 0 else None,
+            "mean_speed_kmh": 3.6 * mean if mean is not None else None,
             "episode_return": self.ret,
             **recovery,
-            "co2_g_per_km": totals["co2_mg"] / 1000.0 / km if km > 0 else math.nan,
-            "fuel_ml_per_km": totals["fuel_mg"] / self._fuel_density / km if km > 0 else math.nan,
-            "speed_cv": math.sqrt(max(var, 0.0)) / mean if mean and mean > 0 else math.nan,
+            "co2_g_per_km": totals["co2_mg"] / 1000.0 / km if km > 0 else None,
+            "fuel_ml_per_km": totals["fuel_mg"] / self._fuel_density / km if km > 0 else None,
+            "speed_cv": math.sqrt(max(var, 0.0)) / mean if mean and var is not None else None,
+            "twin_speed_gap_kmh": 3.6 * self._gap_sum / self._gap_steps if self._gap_steps else None,
             "departed": self.departed,
             "arrived": self.arrived,
             "detections": self.detections,

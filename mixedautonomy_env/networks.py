@@ -4,6 +4,10 @@ Each family has one builder that returns a :class:`NetworkSpec` (plain XML rows 
 spec is turned into a ``.net.xml`` by ``netconvert`` from the ``eclipse-sumo`` wheel, with Flow's
 options (``--no-internal-links false --no-turnarounds true``), and cached on disk under a hash of the
 geometry, the builder version and the SUMO version, so each network is built once per machine.
+
+A cache entry is a folder, built in a temporary folder and renamed into place only when complete, with a
+``manifest.json`` of the SHA-256 of its ``net.net.xml``. Every use checks that hash: an entry that is
+incomplete, truncated, emptied or edited is discarded and rebuilt (a warning is logged).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -31,7 +36,8 @@ from mixedautonomy_env.config import (
 
 logger = logging.getLogger(__name__)
 
-BUILDER_VERSION = 1  # bump when a builder's output changes
+BUILDER_VERSION = 2  # bump when a builder's output changes (2: cache entries carry a manifest)
+MANIFEST = "manifest.json"  # in each cache entry: {"files": {name: sha256}, ...}
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,7 @@ class NetworkSpec:
     lights: tuple[str, ...] = ()
     approaches: dict[str, tuple[str, str, str, str]] = field(default_factory=dict)
     exits: tuple[str, ...] = ()  # edges where vehicles leave the network
+    netconvert_options: tuple[str, ...] = ()  # extra netconvert options (the grid's light programme)
 
 
 @dataclass(frozen=True)
@@ -192,8 +199,10 @@ def _grid(net: GridNetwork) -> NetworkSpec:
             connections += _straight(east, f"top{i}_{j}", n) + _straight(north, f"left{i}_{j}", n)
     lights = tuple(center(i, j) for i in range(R) for j in range(C))
     exits = tuple(r[-1] for r in routes.values())
+    tls = ("--tls.yellow.time", f"{net.tls_yellow:g}", "--tls.cycle.time", f"{net.tls_cycle:g}")
     return NetworkSpec("grid", tuple(nodes), tuple(edges), tuple(connections), routes,
-                       entries={k: k for k in routes}, lights=lights, approaches=approaches, exits=exits)
+                       entries={k: k for k in routes}, lights=lights, approaches=approaches, exits=exits,
+                       netconvert_options=tls)
 
 
 def _bottleneck(net: BottleneckNetwork) -> NetworkSpec:
@@ -264,9 +273,50 @@ def build_network(net: Network) -> BuiltNetwork:
     key = cache_key(spec.family, dataclasses.asdict(net), BUILDER_VERSION, sumo_version())
     folder = cache_root() / "networks" / f"{spec.family}-{key}"
     net_file = folder / "net.net.xml"
-    if not net_file.exists():
+    problem = cache_problem(folder)
+    if problem:
+        if folder.exists():
+            logger.warning("network cache entry %s is damaged (%s); rebuilding it", folder, problem)
+            _discard(folder)
         _netconvert(spec, folder)
     return BuiltNetwork(spec, net_file, key)
+
+
+def cache_problem(folder: Path) -> str | None:
+    """Why the network cache entry ``folder`` cannot be used (missing, no manifest, a file missing or
+    not matching its recorded SHA-256), or None when it is intact."""
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+        files = manifest["files"]
+    except FileNotFoundError:
+        return "no entry" if not folder.exists() else f"no {MANIFEST} (an incomplete build)"
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return f"unreadable {MANIFEST} ({exc})"
+    if not isinstance(files, dict) or "net.net.xml" not in files:
+        return f"{MANIFEST} lists no net.net.xml"
+    for name, digest in files.items():
+        try:
+            actual = _sha256(folder / name)
+        except OSError:
+            return f"{name} is missing"
+        if actual != digest:
+            return f"{name} does not match its recorded SHA-256"
+    return None
+
+
+def _sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _discard(folder: Path) -> None:
+    """Move a damaged entry out of the way atomically, then delete it (another process may do the same)."""
+    trash = folder.with_name(f"{folder.name}.damaged.{os.getpid()}.{time.time_ns()}")
+    try:
+        os.rename(folder, trash)
+    except FileNotFoundError:
+        return
+    shutil.rmtree(trash, ignore_errors=True)
 
 
 def _netconvert(spec: NetworkSpec, folder: Path) -> None:
@@ -283,16 +333,22 @@ def _netconvert(spec: NetworkSpec, folder: Path) -> None:
             "--node-files", "net.nod.xml", "--edge-files", "net.edg.xml",
             "--connection-files", "net.con.xml", "--output-file", "net.net.xml",
             "--no-internal-links", "false", "--no-turnarounds", "true", "--no-warnings", "true",
+            *spec.netconvert_options,
         ]
         done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
         if done.returncode != 0 or not (tmp / "net.net.xml").exists():
             raise RuntimeError(f"netconvert failed for the {spec.family} network:\n{done.stderr.strip()}")
+        manifest = {"files": {"net.net.xml": _sha256(tmp / "net.net.xml")}, "sumo": sumo_version(),
+                    "builder": BUILDER_VERSION}
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
         logger.info("built %s network in %s", spec.family, folder)
         try:
             os.rename(tmp, folder)
         except OSError:  # another process built it first
-            if not (folder / "net.net.xml").exists():
-                raise
+            problem = cache_problem(folder)
+            if problem:
+                raise RuntimeError(f"cannot replace the network cache entry {folder} ({problem}); "
+                                   f"delete it and retry") from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

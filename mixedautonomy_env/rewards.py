@@ -1,7 +1,8 @@
-"""The shared team reward, per family (paper eqs. 9-12, with Flow's constants).
+"""The shared team reward, per family (paper eqs. 9-12, with Flow's constants), plus recovery terms.
 
-Pure functions of speeds, headways and arrival counts; each returns ``(reward, terms)`` where the
-named terms add up to the reward and go to ``infos[agent]["reward_terms"]``.
+Pure functions of speeds, headways, arrival and crash counts; :func:`team_reward` returns
+``(reward, terms)`` where the named terms add up to the reward and go to
+``infos[agent]["reward_terms"]``.
 """
 
 from __future__ import annotations
@@ -54,18 +55,50 @@ class OutflowWindow:
         return 3600.0 * sum(self._counts) / self.seconds
 
 
+def relative_gap(speed: float, twin_speed: float) -> float:
+    """max(twin_speed - speed, 0) / twin_speed: how far (0..1) the network mean speed is below the
+    fault-free twin's; 0 when the twin stands still (nothing to fall short of)."""
+    if twin_speed <= EPS:
+        return 0.0
+    return max(twin_speed - speed, 0.0) / twin_speed
+
+
 def team_reward(cfg: Reward, speeds: np.ndarray, crashed: bool, outflow_vph: float, entry_lanes: int,
-                cav_speeds: np.ndarray, cav_gaps: np.ndarray) -> tuple[float, dict[str, float]]:
-    """The reward of one env step and its named terms.
+                cav_speeds: np.ndarray, cav_gaps: np.ndarray, crashes: int | None = None,
+                twin_gap: float = 0.0) -> tuple[float, dict[str, float]]:
+    """The reward of one env step and its named terms; the reward is the sum of the terms.
+
+    The family's terms (the paper's reward, ``cfg.kind``):
+
+    * ``outflow``: outflow_vph / (``outflow_per_lane`` x entry lanes) (eq. 9);
+    * ``desired_velocity``: Flow's desired_velocity (eqs. 11, 12), 0 in a step with a collision when
+      ``zero_on_crash``;
+    * ``merge``: ``desired_velocity`` + ``headway_penalty`` = -``headway_weight`` x the CAVs' summed
+      time-headway shortfall below ``headway_threshold`` (eq. 10).
+
+    Then the recovery terms, each present only when its weight is > 0 (weight 0 gives the paper's
+    reward exactly):
+
+    * ``crash_penalty`` = -``crash_weight`` x ``crashes`` (new colliding vehicle pairs this step;
+      default: 1 if ``crashed`` else 0);
+    * ``twin_gap`` = -``twin_gap_weight`` x ``twin_gap``, the relative speed gap to the fault-free
+      twin (:func:`relative_gap`, in [0, 1]).
 
     ``speeds``: all vehicles (m/s); ``crashed``: a collision happened this step; ``outflow_vph``:
     the windowed outflow; ``cav_speeds``/``cav_gaps``: controlled CAVs and their leader gaps (m).
     """
     if cfg.kind == "outflow":
         r = outflow_vph / (cfg.outflow_per_lane * entry_lanes)
-        return r, {"outflow": r}
-    dv = 0.0 if (crashed and cfg.zero_on_crash) else desired_velocity(speeds, cfg.target_velocity)
-    if cfg.kind == "desired_velocity":
-        return dv, {"desired_velocity": dv}
-    penalty = -cfg.headway_weight * headway_penalty(cav_speeds, cav_gaps, cfg.headway_threshold)
-    return dv + penalty, {"desired_velocity": dv, "headway_penalty": penalty}
+        terms = {"outflow": r}
+    else:
+        dv = 0.0 if (crashed and cfg.zero_on_crash) else desired_velocity(speeds, cfg.target_velocity)
+        terms = {"desired_velocity": dv}
+        if cfg.kind == "merge":
+            terms["headway_penalty"] = -cfg.headway_weight * headway_penalty(cav_speeds, cav_gaps,
+                                                                             cfg.headway_threshold)
+    n = int(crashed) if crashes is None else crashes
+    if cfg.crash_weight > 0:
+        terms["crash_penalty"] = -cfg.crash_weight * n if n else 0.0
+    if cfg.twin_gap_weight > 0:
+        terms["twin_gap"] = -cfg.twin_gap_weight * twin_gap if twin_gap > 0 else 0.0
+    return sum(terms.values()), terms

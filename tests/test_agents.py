@@ -128,7 +128,7 @@ def test_masked_attention_gives_no_nan_with_all_slots_empty():
         actor = RecoveryActor(ModelConfig(attention=attention))
         empty = torch.zeros(4, 6, 9, requires_grad=True)  # present flag 0 everywhere
         loc, scale, logits = actor(empty, torch.zeros(4, 0, 11))
-        assert torch.isfinite(loc).all() and torch.isfinite(scale).all() and logits.shape == (4, 0, 2)
+        assert torch.isfinite(loc).all() and torch.isfinite(scale).all() and logits.shape == (4, 0, 3)
         (loc.sum() + scale.sum()).backward()
         assert all(torch.isfinite(p.grad).all() for p in actor.parameters() if p.grad is not None)
 

@@ -12,13 +12,13 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 import mixedautonomy_env as ma
 from mixedautonomy_env.wrappers import NumericInfoWrapper
 
-SHORT = {"horizon": 12}
 
-
+# PettingZoo's checks at their default cycle counts, on full episodes (random actions, default faults):
+# the seed test compares every step's infos, the episode summary of the last one included.
 @pytest.mark.parametrize("sid", ma.list_scenarios())
 def test_parallel_api(sid, make_env):
-    env = make_env(sid, **SHORT)
-    parallel_api_test(env, num_cycles=20)
+    env = make_env(sid)
+    parallel_api_test(env)
     assert env.possible_agents == [a for a in env.possible_agents if a.startswith("cav")] + [
         a for a in env.possible_agents if a.startswith("tl")]
 
@@ -27,21 +27,21 @@ def test_parallel_api(sid, make_env):
 def test_parallel_seed(sid):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # the second env runs in a worker process
-        parallel_seed_test(lambda: ma.parallel_env(sid, **SHORT), num_cycles=20)
+        parallel_seed_test(lambda: ma.parallel_env(sid))
 
 
-@pytest.mark.parametrize("sid", FAMILY_EXAMPLES)
+@pytest.mark.parametrize("sid", ma.list_scenarios())
 def test_aec_api(sid):
-    env = ma.env(sid, **SHORT)
+    env = ma.env(sid)
     try:
-        api_test(env, num_cycles=30)
+        api_test(env)
     finally:
         env.close()
 
 
 @pytest.mark.parametrize("sid", ma.list_scenarios())
 def test_agents_spaces_and_episode_shape(sid, make_env):
-    env = make_env(sid, **SHORT)
+    env = make_env(sid, horizon=12)
     cfg = env.config
     n_lights = cfg.network.rows * cfg.network.cols if cfg.family == "grid" else 0
     assert env.possible_agents == [f"cav_{i}" for i in range(cfg.control.cav_slots)] + [

@@ -38,15 +38,22 @@ def test_bad_cav_actions(merge, action, error, match):
 
 
 @pytest.mark.parametrize("action, error, match", [
-    (2, ValueError, r"tl_3 must be 0 \(keep\) or 1 \(switch\), got 2"),
+    (3, ValueError, r"tl_3 must be 0 \(follow the programme\), 1 \(extend green\) or 2 \(end green\), got 3"),
     (-1, ValueError, "must be 0"),
     (0.5, TypeError, "must be an integer 0"),
     (True, TypeError, "must be an integer 0"),
-    (np.array([0.0]), TypeError, "must be an integer 0 or 1, got array float64"),
+    (np.array([0.0]), TypeError, r"must be an integer 0 \(follow the programme\).*got array float64"),
 ])
 def test_bad_light_actions(grid, action, error, match):
     with pytest.raises(error, match=match):
         grid.step({"tl_3": action})
+
+
+def test_switch_light_actions_are_keep_or_switch(make_env):
+    env = make_env("grid_0", horizon=5, control={"light_action": "switch"})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"tl_3 must be 0 \(keep\) or 1 \(switch\), got 2"):
+        env.step({"tl_3": 2})
 
 
 def test_unknown_agent_names_the_agents(merge, grid):

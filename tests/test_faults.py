@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -194,7 +192,7 @@ def test_infos_carry_fault_fields_and_the_episode_summary(make_env):
     summary = infos[-1]["cav_3"]["episode"]
     assert set(ma.metrics.METRICS) <= set(summary) and summary is env.last_episode
     assert "episode" not in infos[-2]["cav_3"]
-    assert math.isnan(summary["throughput_efficiency"]), "a closed network has no inflow"
+    assert summary["throughput_efficiency"] is None, "a closed network has no inflow: no value (None, not NaN)"
 
 
 def test_never_mode_is_the_no_recovery_reference(make_env):
@@ -209,3 +207,38 @@ def test_never_mode_is_the_no_recovery_reference(make_env):
     programme = make_env("grid_0", faults=[], horizon=150, control={"actions": "never"})
     run(programme, seed=1)
     assert reference._snap.light_state[0] == programme._snap.light_state[0], "lights keep their programme"
+
+
+def _aggressive(*starts: float) -> list[dict]:
+    return [{"kind": "aggressive_driver", "start": s, "duration": 200.0, "speed_factor": 2.0} for s in starts]
+
+
+@pytest.mark.parametrize("sid, overrides", [
+    ("figure_eight_0", {"horizon": 150, "faults": _aggressive(5.0)}),
+    ("merge_0", {"horizon": 90, "faults": _aggressive(60.0)}),
+    ("grid_0", {"horizon": 80, "faults": _aggressive(30.0, 60.0), "control": {"actions": "never"}}),
+    ("bottleneck_0", {"horizon": 140, "faults": _aggressive(50.0)}),
+])
+def test_crashed_vehicles_leave_within_collision_stoptime(sid, overrides, make_env):
+    """Every vehicle in a collision stands still and is gone collision_stoptime s later, reported as
+    removed (not arrived); on the figure eight it was left standing to the horizon before."""
+    env = make_env(sid, **overrides)
+    stand = env.config.sumo.collision_stoptime
+    env.reset(seed=0)
+    crashed: dict[str, float] = {}
+    removed: set[str] = set()
+    while env.agents:
+        env.step({})
+        snap = env._snap
+        for c in snap.collisions:
+            crashed.setdefault(c.collider, c.time)
+            crashed.setdefault(c.victim, c.time)
+        removed.update(snap.removed)
+        assert not set(snap.arrived) & set(crashed), "a crashed vehicle was counted as an arrival"
+        for vid, speed in zip(snap.ids, snap.speed):
+            if vid in crashed:
+                assert snap.time - crashed[vid] < stand - 1e-6, f"{vid} still there {snap.time - crashed[vid]:.1f} s"
+                if snap.time - crashed[vid] >= 2 * env.config.step_length:
+                    assert speed == 0.0, f"crashed {vid} moves at {speed} m/s"
+    assert crashed, "the schedule should have caused a crash"
+    assert removed == {v for v, t in crashed.items() if t + stand <= snap.time + 1e-6}

@@ -82,7 +82,7 @@ def test_valid_exported_and_python_submissions_score_and_rank(db, exported):
         assert (status, reason, n) == ("complete", None, 4)
     table = board.standings(store.connect(db), SUITE, "dev")
     names = [e["name"] for e in table["entries"]]
-    assert {"tiny-attn", "heuristic-example", "none", "ppo"} <= set(names)
+    assert {"tiny-attn", "heuristic-example", "none", "expert"} <= set(names)
     iqms = [e["iqm"] for e in table["entries"]]
     assert iqms == sorted(iqms, reverse=True), "ranked by IQM"
     none = next(e for e in table["entries"] if e["name"] == "none")

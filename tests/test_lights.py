@@ -1,9 +1,11 @@
-"""Light switching: keep, or switch through yellow for yellow_time, as in Flow's grid."""
+"""Light actions: programme-relative timing (default) and Flow's keep/switch through yellow."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+import mixedautonomy_env as ma
 from mixedautonomy_env.lights import LightController, LightLayout
 
 # one light, four links: south, west, north, east (the link order SUMO happens to use does not matter)
@@ -43,7 +45,7 @@ def test_parse_reads_direction_and_yellow():
 
 
 def test_grid_light_switches_in_sumo(make_env):
-    env = make_env("grid_0", horizon=20)
+    env = make_env("grid_0", horizon=20, control={"light_action": "switch"})
     obs, _ = env.reset(seed=0)
     assert obs["tl_4"][0] == 0 and obs["tl_4"][2] == 0  # green north-south, not yellow
     states = []
@@ -55,3 +57,70 @@ def test_grid_light_switches_in_sumo(make_env):
     assert signal[:3] == [layout.yellow(4, 0)] * 3 and signal[3:] == [layout.green(4, 1)] * 3
     assert [d for _, d, _ in states] == [1] * 6 and [y for _, _, y in states] == [1, 1, 1, 0, 0, 0]
     assert all(s == layout.green(i, 0) for i, s in enumerate(env._snap.light_state) if i != 4)
+
+
+@pytest.mark.parametrize("sid", [s for s in ma.list_scenarios() if s.startswith("grid")])
+def test_every_light_agent_switches_exactly_its_own_light(sid, make_env):
+    """tl_i drives the light spec.lights[i] (center{i}) and only it, read back from SUMO by name; it
+    leaves yellow after yellow_time. Light ids sort as strings in SUMO (center10 before center2)."""
+    env = make_env(sid, horizon=40, control={"light_action": "switch"})
+    env.reset(seed=0)
+    lights, layout = env._network.spec.lights, env._lights.layout
+    assert lights == tuple(f"center{i}" for i in range(len(lights))) == layout.ids
+    yellow = round(env.config.control.yellow_time / env.config.step_length)
+    for step in range(len(lights) + yellow + 1):
+        env.step({f"tl_{step}": 1} if step < len(lights) else {})
+        for i, tl in enumerate(lights):
+            shown = env._sim.call("trafficlight", "getRedYellowGreenState", tl)
+            expected = (layout.green(i, 0) if step < i else layout.yellow(i, 0) if step < i + yellow
+                        else layout.green(i, 1))
+            assert shown == expected, (sid, step, tl)
+            assert env._snap.light_state[i] == shown
+
+
+def _programme_run(env, seed, actions_at):
+    """Light states (by name, from SUMO) after each step, with ``actions_at(step)`` as the actions."""
+    env.reset(seed=seed)
+    shown = []
+    step = 0
+    while env.agents:
+        env.step(actions_at(step))
+        ids = env._lights.layout.ids
+        shown.append(tuple(env._sim.call("trafficlight", "getRedYellowGreenState", tl) for tl in ids))
+        step += 1
+    return shown
+
+
+@pytest.mark.parametrize("sid", ["grid_0", "grid_1"])
+def test_zero_light_actions_run_the_programme_exactly(sid, make_env):
+    never = make_env(sid, horizon=120, faults=[], control={"actions": "never"})
+    programme = _programme_run(never, 2, lambda step: {})
+    never.close()
+    zeros = make_env(sid, horizon=120, faults=[], control={"actions": "always"})
+    assert zeros.action_space("tl_0").n == 3
+    assert _programme_run(zeros, 2, lambda step: {a: 0 for a in zeros.possible_agents}) == programme
+    assert len(set(programme)) > 2, "the programme should have switched"
+
+
+def test_end_green_respects_min_green_and_the_programme_yellow(make_env):
+    env = make_env("grid_0", horizon=40, faults=[], control={"actions": "always", "min_green": 8.0})
+    shown = _programme_run(env, 0, lambda step: {"tl_4": 2})  # ask to end the green at every step
+    layout = env._lights.layout
+    states = [s[4] for s in shown]
+    # reset leaves the programme 1 s into its first green; the green ends once it has shown 8 s
+    first_yellow = states.index(layout.yellow(4, 0))
+    assert first_yellow == 7 and all(s == layout.green(4, 0) for s in states[:first_yellow])
+    # the programme's yellow (network.tls_yellow, 3 s), then the other green for min_green, then yellow again
+    yellow = round(env.config.network.tls_yellow)
+    assert states[first_yellow:first_yellow + yellow] == [layout.yellow(4, 0)] * yellow
+    green = first_yellow + yellow
+    assert states[green:green + 8] == [layout.green(4, 1)] * 8 and states[green + 8] == layout.yellow(4, 1)
+    assert all(s[i] == layout.green(i, 0) for s in shown[:30] for i in range(9) if i != 4)  # others untouched
+
+
+def test_extend_holds_green_up_to_max_green(make_env):
+    env = make_env("grid_0", horizon=80, faults=[], control={"actions": "always", "max_green": 55.0})
+    states = [s[0] for s in _programme_run(env, 0, lambda step: {"tl_0": 1})]
+    layout = env._lights.layout
+    green = next(i for i, s in enumerate(states) if s != layout.green(0, 0))
+    assert green == 54 and states[green] == layout.yellow(0, 0)  # programme: 42 s; extended to 55 s

@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 
 from mixedautonomy_env.config import Reward
-from mixedautonomy_env.rewards import OutflowWindow, desired_velocity, headway_penalty, team_reward
+from mixedautonomy_env.rewards import OutflowWindow, desired_velocity, headway_penalty, relative_gap, team_reward
+
+
+def recovery_terms(env, infos) -> dict:
+    """The crash_penalty and twin_gap terms of the env's last step, by hand (the families set both)."""
+    cfg, agent = env.config.reward, env.possible_agents[0]
+    crashes = sum(e.kind == "crash" for e in infos[agent]["faults"])
+    gap = relative_gap(env._mean_speed, float(env.twin.speed[env._t - 1]))
+    return {"crash_penalty": pytest.approx(-cfg.crash_weight * crashes),
+            "twin_gap": pytest.approx(-cfg.twin_gap_weight * gap)}
 
 
 def test_desired_velocity_by_hand():
@@ -62,8 +71,9 @@ def test_env_desired_velocity_reward_matches_its_snapshot(sid, make_env):
         assert len(speeds) == len(env._snap.ids) > 0
         expected = 0.0 if env._snap.collisions else desired_velocity(speeds, target)
         agent = env.possible_agents[0]
-        assert rew[agent] == pytest.approx(expected)
-        assert infos[agent]["reward_terms"] == {"desired_velocity": pytest.approx(expected)}
+        terms = infos[agent]["reward_terms"]
+        assert terms == {"desired_velocity": pytest.approx(expected), **recovery_terms(env, infos)}
+        assert rew[agent] == pytest.approx(sum(terms.values()))
 
 
 def test_env_merge_reward_matches_its_snapshot(make_env):
@@ -77,7 +87,8 @@ def test_env_merge_reward_matches_its_snapshot(make_env):
         used = rows[rows >= 0]
         penalty = headway_penalty(snap.cav_speed[used], snap.cav_leader_gap[used], cfg.headway_threshold)
         expected = desired_velocity(snap.speed, cfg.target_velocity) - cfg.headway_weight * penalty
-        assert rew["cav_0"] == pytest.approx(expected)
+        extra = {k: v.expected for k, v in recovery_terms(env, infos).items()}
+        assert rew["cav_0"] == pytest.approx(expected + sum(extra.values()))
         penalties.append(penalty)
     assert max(penalties) > 0
 
@@ -87,8 +98,10 @@ def test_env_bottleneck_reward_counts_arrivals(make_env):
     env.reset(seed=0)
     arrivals = []
     while env.agents:
-        _, rew, *_ = env.step({})
+        _, rew, _, _, infos = env.step({})
         arrivals.append(len(env._snap.arrived))
         window = arrivals[-10:]  # 5 s at 0.5 s per step
-        assert rew["cav_0"] == pytest.approx(3600 * sum(window) / 5.0 / (500 * 4)), len(arrivals)
+        assert infos["cav_0"]["reward_terms"]["outflow"] == pytest.approx(3600 * sum(window) / 5.0 / (500 * 4))
+        extra = {k: v.expected for k, v in recovery_terms(env, infos).items()}
+        assert rew["cav_0"] == pytest.approx(3600 * sum(window) / 5.0 / (500 * 4) + sum(extra.values()))
     assert sum(arrivals) > 0

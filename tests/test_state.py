@@ -89,7 +89,7 @@ def test_bottleneck_state_counts_vehicles(make_env):
 
 
 def test_grid_state_light_blocks(make_env):
-    env = make_env("grid_0", horizon=20)
+    env = make_env("grid_0", horizon=20, control={"light_action": "switch"})
     env.reset(seed=0)
     switch = {f"tl_{i}": 1 if i < 4 else 0 for i in range(9)}
     env.step(switch)

@@ -1,0 +1,136 @@
+"""Headroom: does a recovery controller have anything to gain? none vs expert vs random, paired seeds.
+
+    python benchmarks/headroom.py [--scenario ID ...] [--seeds 1000-1049] [--workers 2]
+                                  [--out benchmarks/results/headroom.jsonl] [--table FILE.md]
+
+Every (scenario, controller, seed) episode runs the evaluation protocol (``mixedautonomy_env.protocol``:
+default faults + sensor noise, act-only-on-faults gate; "none" with the gate shut). Episodes are
+appended to ``--out`` as JSON lines as they finish and skipped when already there, so a killed run
+resumes where it stopped. The table gives, per scenario, the family's headline metric (mean speed;
+outflow for the bottleneck) and crashes, each controller's paired difference from none with a 95%
+t-interval and the paired t-test's p-value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+DEFAULT_SCENARIOS = ("figure_eight_1", "figure_eight_unseen", "merge_1", "merge_unseen", "grid_0", "grid_unseen",
+                     "bottleneck_1", "bottleneck_unseen")
+CONTROLLERS = ("none", "expert", "random")
+HEADLINE = {"figure_eight": "mean_speed_kmh", "merge": "mean_speed_kmh", "grid": "mean_speed_kmh",
+            "bottleneck": "outflow_vph"}
+
+
+def run_block(scenario: str, controller: str, seeds: list[int]) -> list[dict]:
+    """Episodes of one controller on one scenario (one process, one env)."""
+    import mixedautonomy_env as ma
+    from mixedautonomy_env.experts import expert_for
+    from mixedautonomy_env.protocol import evaluation_overrides, run_episode
+
+    env = ma.parallel_env(scenario, **evaluation_overrides(scenario, actions="never" if controller == "none"
+                                                           else "on_faults"))
+    out = []
+    for seed in seeds:
+        if controller == "expert":
+            policy = expert_for(env)
+        elif controller == "random":
+            rng = np.random.default_rng(seed)
+            for i, agent in enumerate(env.possible_agents):
+                env.action_space(agent).seed(int(rng.integers(2**31)) + i)
+            policy = lambda obs: {a: env.action_space(a).sample() for a in obs}  # noqa: E731
+        else:
+            policy = None
+        metrics = run_episode(env, policy, seed)
+        out.append({"scenario": scenario, "controller": controller, "seed": seed, **metrics})
+    env.close()
+    return out
+
+
+def paired(rows: list[dict], scenario: str, controller: str, metric: str) -> tuple[float, float, float, float, int]:
+    """(mean, diff from none, half-width of its 95% interval, p-value, n) over seeds both have."""
+    by = {(r["controller"], r["seed"]): r.get(metric) for r in rows if r["scenario"] == scenario}
+    seeds = sorted(s for (c, s) in by if c == controller and (("none", s) in by))
+    a = np.array([by[(controller, s)] for s in seeds], float)
+    b = np.array([by[("none", s)] for s in seeds], float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    if len(a) < 2:
+        return (float(a.mean()) if len(a) else math.nan, math.nan, math.nan, math.nan, len(a))
+    d = a - b
+    half = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d)) if d.std() > 0 else 0.0
+    p = stats.ttest_rel(a, b).pvalue if d.std() > 0 else 1.0
+    return float(a.mean()), float(d.mean()), float(half), float(p), len(d)
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table of the headline metric and crashes per scenario and controller."""
+    import mixedautonomy_env as ma
+
+    lines = ["| scenario | metric | controller | n | mean | diff vs none [95% CI] | p | crashes (diff, p) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for sid in dict.fromkeys(r["scenario"] for r in rows):
+        metric = HEADLINE[ma.load_scenario(sid).family]
+        for c in CONTROLLERS:
+            if not any(r["scenario"] == sid and r["controller"] == c for r in rows):
+                continue
+            mean, diff, half, p, n = paired(rows, sid, c, metric)
+            cm, cd, _, cp, _ = paired(rows, sid, c, "crashes")
+            if c == "none":
+                lines.append(f"| {sid} | {metric} | none | {n} | {mean:.2f} | - | - | {cm:.2f} |")
+            else:
+                lines.append(f"| {sid} | {metric} | {c} | {n} | {mean:.2f} | {diff:+.2f} "
+                             f"[{diff - half:+.2f}, {diff + half:+.2f}] | {p:.2g} | {cm:.2f} ({cd:+.2f}, {cp:.2g}) |")
+    return "\n".join(lines)
+
+
+def parse_seeds(text: str) -> list[int]:
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scenario", nargs="+", default=list(DEFAULT_SCENARIOS))
+    parser.add_argument("--controller", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    parser.add_argument("--seeds", default="1000-1049", help="first-last (inclusive); never tune on these")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--block", type=int, default=10, help="seeds per task")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/headroom.jsonl"))
+    parser.add_argument("--table", type=Path, help="also write the Markdown table here")
+    args = parser.parse_args(argv)
+    seeds = parse_seeds(args.seeds)
+    rows = [json.loads(line) for line in args.out.read_text().splitlines()] if args.out.exists() else []
+    done = {(r["scenario"], r["controller"], r["seed"]) for r in rows}
+    tasks = []
+    for sid in args.scenario:
+        for c in args.controller:
+            todo = [s for s in seeds if (sid, c, s) not in done]
+            tasks += [(sid, c, todo[i:i + args.block]) for i in range(0, len(todo), args.block)]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with ProcessPoolExecutor(args.workers) as pool, args.out.open("a") as f:
+        futures = [pool.submit(run_block, *t) for t in tasks]
+        for i, fut in enumerate(futures):
+            for r in fut.result():
+                f.write(json.dumps(r) + "\n")
+                rows.append(r)
+            f.flush()
+            print(f"[{i + 1}/{len(futures)}] {tasks[i][0]} {tasks[i][1]} seeds {tasks[i][2][0]}..{tasks[i][2][-1]}",
+                  file=sys.stderr, flush=True)
+    wanted = [r for r in rows if r["scenario"] in args.scenario and r["seed"] in set(seeds)]
+    text = table(wanted)
+    print(text)
+    if args.table:
+        args.table.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,24 @@
+"""The expert reference as a leaderboard submission: ``mixedautonomy_env.experts.Expert`` behind the
+scorer's protocol (``make_policy(spec)``, ``reset(seed)``, ``act(observations, present)``)."""
+
+import numpy as np
+
+from mixedautonomy_env.experts import Expert
+
+
+class ExpertPolicy:
+    def __init__(self, spec):
+        low, high = spec["accel_bounds"]
+        self.expert = Expert(max_accel=high, max_decel=-low)
+
+    def reset(self, seed):
+        pass
+
+    def act(self, observations, present):
+        obs = {a: np.asarray(o, np.float32) for a, o in observations.items()}
+        out = self.expert(obs)
+        return {a: float(v[0]) if isinstance(v, np.ndarray) else int(v) for a, v in out.items()}
+
+
+def make_policy(spec):
+    return ExpertPolicy(spec)

@@ -1,0 +1,108 @@
+"""Hand-written expert recovery controllers: the references that show a scenario has headroom.
+
+An expert is a PettingZoo policy on the agents' own observations (no privileged state, no torch):
+``expert(obs) -> actions``, so it runs anywhere a learned policy runs (``pz-eval --algo expert``,
+the leaderboard, ``benchmarks/headroom.py``). It speaks the default action forms - programme-relative
+lights (``control.light_action = "programme"``) and residual CAV accelerations
+(``control.cav_action = "residual"``) - where the zero action is the nominal behaviour, so an expert
+only departs from nominal where its rule fires.
+
+* Lights: **max-pressure** on the approaches' halting queues (Varaiya's rule with the light's own
+  incoming queues as the pressure; the outgoing links are short exits or the next light's queue,
+  which the observation does not show): extend the green while its direction has at least the other
+  direction's queue, end it (after the minimum green) once the red direction's queue exceeds the
+  green one's by ``switch_margin`` vehicles.
+* CAVs: **incident-aware slow-down** - a CAV closing fast on a slow or stopped leader brakes early and
+  smoothly (so the queue upstream of a stall or crash forms without hard braking or secondary
+  crashes) - **queue restart**, a CAV whose leader pulls away from a standstill starts at once
+  instead of at IDM's hesitant rate - and otherwise **assertive cruising**, a constant positive
+  residual that closes gaps faster than IDM (the env's safety envelope bounds it).
+
+Parameters were set by hand on seeds 0-9 (never on the evaluation seeds 1000-1049).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mixedautonomy_env.lights import END_GREEN, EXTEND, FOLLOW
+from mixedautonomy_env.observations import CAV_FEATURES, GAP_SCALE, LIGHT_FEATURES, QUEUE_SCALE, SPEED_SCALE, TIME_SCALE
+
+_CAV = {name: i for i, name in enumerate(CAV_FEATURES)}
+_TL = {name: i for i, name in enumerate(LIGHT_FEATURES)}
+
+
+@dataclass(frozen=True)
+class ExpertParams:
+    """Rule parameters (units in the names)."""
+
+    min_green_s: float = 8.0  # the light may not end a green earlier (the env enforces its own too)
+    switch_margin_veh: float = 5.0  # red queue - green queue (vehicles) that ends a green
+    brake_closing_mps: float = 4.0  # closing speed on the leader (m/s) that starts early braking ...
+    brake_time_s: float = 4.0  # ... when the leader is within this many seconds at the closing speed
+    brake_mps2: float = 1.0  # residual deceleration of early braking (m/s^2)
+    restart_gap_m: float = 8.0  # a stopped CAV restarts at once when its leader is this far and moving
+    restart_mps2: float = 1.0  # residual acceleration of a restart (m/s^2)
+    cruise_mps2: float = 1.0  # residual acceleration otherwise (m/s^2): close gaps faster than IDM would
+
+
+class Expert:
+    """The expert controller of one scenario: ``expert(obs)`` gives every agent's action.
+
+    ``obs`` is the env's observation dict; the result has one action per agent in ``obs``: an int for
+    lights (``FOLLOW``/``EXTEND``/``END_GREEN``) and a float32 array of shape (1,) for CAVs (residual
+    m/s^2, 0 = nominal). Stateless: the same observations give the same actions.
+    """
+
+    def __init__(self, params: ExpertParams | None = None, max_accel: float = 3.0, max_decel: float = 3.0) -> None:
+        self.params = params or ExpertParams()
+        self._bounds = (-max_decel, max_accel)
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> dict:
+        out: dict = {}
+        cavs = [a for a in obs if a.startswith("cav")]
+        lights = [a for a in obs if a.startswith("tl")]
+        if cavs:
+            accel = self.cav_residuals(np.stack([obs[a] for a in cavs]))
+            out.update((a, np.array([v], np.float32)) for a, v in zip(cavs, accel))
+        if lights:
+            out.update(zip(lights, self.light_actions(np.stack([obs[a] for a in lights])).tolist()))
+        return out
+
+    def light_actions(self, obs: np.ndarray) -> np.ndarray:
+        """[n] programme-relative actions from [n, 11] light observations (max-pressure)."""
+        p = self.params
+        queue = obs[:, _TL["queue_w"]:_TL["queue_n"] + 1] * QUEUE_SCALE  # W, S, E, N halting vehicles
+        ns, ew = queue[:, 1] + queue[:, 3], queue[:, 0] + queue[:, 2]
+        green_ns = obs[:, _TL["direction"]] < 0.5
+        mine, other = np.where(green_ns, ns, ew), np.where(green_ns, ew, ns)
+        shown = obs[:, _TL["time_in_state"]] * TIME_SCALE
+        act = np.full(len(obs), FOLLOW, np.int64)
+        act[(mine > 0) & (mine >= other)] = EXTEND
+        act[(other > mine + p.switch_margin_veh) & (shown >= p.min_green_s)] = END_GREEN
+        act[obs[:, _TL["yellow"]] > 0.5] = FOLLOW
+        return act
+
+    def cav_residuals(self, obs: np.ndarray) -> np.ndarray:
+        """[n] residual accelerations (m/s^2) from [n, 9] CAV observations; 0 for empty slots."""
+        p = self.params
+        v = obs[:, _CAV["speed"]] * SPEED_SCALE
+        v_lead = obs[:, _CAV["leader_speed"]] * SPEED_SCALE
+        gap = obs[:, _CAV["leader_gap"]] * GAP_SCALE
+        has_leader = obs[:, _CAV["leader_gap"]] < 1.0
+        closing = v - v_lead
+        out = np.full(len(obs), p.cruise_mps2)
+        brake = has_leader & (closing > p.brake_closing_mps) & (gap < closing * p.brake_time_s)
+        out[brake] = -p.brake_mps2
+        restart = has_leader & (v < 0.5) & (v_lead > 1.0) & (gap > p.restart_gap_m)
+        out[restart] = p.restart_mps2
+        out[obs[:, _CAV["present"]] < 0.5] = 0.0
+        return np.clip(out, *self._bounds)
+
+
+def expert_for(env) -> Expert:
+    """The expert for an env (its action bounds)."""
+    c = env.config.control
+    return Expert(max_accel=c.max_accel, max_decel=c.max_decel)

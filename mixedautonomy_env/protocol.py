@@ -1,0 +1,38 @@
+"""The evaluation protocol shared by ``pz-eval``, the leaderboard and the headroom benchmark.
+
+An evaluation episode runs the scenario's default fault schedule plus the paper's sensor noise
+(sigma 0.01 m/s^2) with the act-only-on-faults gate; the no-recovery reference runs the same with
+``control.actions = "never"``. A policy is a callable ``policy(obs) -> actions`` (or None).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import mixedautonomy_env as ma
+from mixedautonomy_env.config import config_to_dict
+
+PAPER_NOISE = 0.01  # m/s^2, the paper's evaluation sensor noise
+
+Policy = Callable[[dict], dict]
+
+
+def evaluation_overrides(scenario: str, noise: float = PAPER_NOISE, actions: str = "on_faults") -> dict[str, Any]:
+    """Env overrides of an evaluation episode: default faults (+ sensor noise if ``noise`` > 0, m/s^2)
+    and the gate ``actions`` ("on_faults" for a controller, "never" for the no-recovery reference)."""
+    faults = config_to_dict(ma.load_scenario(scenario))["faults"]
+    if noise > 0:
+        faults.append({"kind": "sensor_noise", "duration": math.inf, "sigma": noise})
+    return {"faults": faults, "control": {"actions": actions}}
+
+
+def run_episode(env: ma.MixedAutonomyEnv, policy: Policy | None, seed: int) -> dict[str, Any]:
+    """One episode from ``reset(seed)``; returns its metrics (the env's episode summary). The policy is
+    asked only while a recovery window is open (the gate would ignore its actions otherwise)."""
+    obs, infos = env.reset(seed=seed)
+    while env.agents:
+        active = policy is not None and next(iter(infos.values()))["fault_active"]
+        obs, _, _, _, infos = env.step(policy(obs) if active else {})
+    return dict(env.last_episode)
