@@ -1,0 +1,60 @@
+"""The expert references: their rules on hand-made observations, and pz-eval --algo expert on SUMO."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from agents.evaluate import main as pz_eval
+from mixedautonomy_env.experts import Expert, ExpertParams
+from mixedautonomy_env.lights import END_GREEN, EXTEND, FOLLOW
+from mixedautonomy_env.observations import GAP_SCALE, QUEUE_SCALE, SPEED_SCALE, TIME_SCALE
+
+
+def light(direction=0, shown=20.0, yellow=False, queues=(0, 0, 0, 0)):
+    """A light observation: direction, seconds shown, yellow, halting W/S/E/N, speeds (all free)."""
+    q = np.asarray(queues, np.float32) / QUEUE_SCALE
+    return np.array([direction, shown / TIME_SCALE, float(yellow), *q, 1, 1, 1, 1], np.float32)
+
+
+def cav(speed, lead_speed, gap, present=True):
+    return np.array([speed / SPEED_SCALE, lead_speed / SPEED_SCALE, min(gap, GAP_SCALE) / GAP_SCALE, 0, 1, 0.8, 0.5,
+                     0, float(present)], np.float32)
+
+
+def test_max_pressure_extends_serves_and_waits_out_yellow():
+    expert = Expert(ExpertParams(min_green_s=8.0, switch_margin_veh=5.0))
+    acts = expert({
+        "tl_0": light(0, queues=(0, 4, 0, 3)),          # north-south green with the longer queue: extend
+        "tl_1": light(0, queues=(6, 0, 4, 0)),          # east-west waits 10 > 0 + 5: end the green
+        "tl_2": light(0, shown=5.0, queues=(6, 0, 4, 0)),  # ... but not before the minimum green
+        "tl_3": light(1, yellow=True, queues=(0, 9, 0, 9)),  # yellow: the programme decides
+        "tl_4": light(1, queues=(0, 2, 0, 1)),          # east-west green, 3 waiting < margin: programme
+    })
+    assert acts == {"tl_0": EXTEND, "tl_1": END_GREEN, "tl_2": FOLLOW, "tl_3": FOLLOW, "tl_4": FOLLOW}
+
+
+def test_cav_rules_brake_early_restart_and_stay_in_bounds():
+    p = ExpertParams()
+    expert = Expert(p, max_accel=1.5, max_decel=1.5)
+    acts = expert({
+        "cav_0": cav(20.0, 0.0, 50.0),    # closing at 20 m/s on a stopped leader 50 m ahead: brake early
+        "cav_1": cav(0.0, 3.0, 12.0),     # standing, leader pulling away: restart
+        "cav_2": cav(15.0, 15.0, 60.0),   # free following: cruise
+        "cav_3": cav(0, 0, 0, present=False),
+    })
+    assert acts["cav_0"][0] == -p.brake_mps2 and acts["cav_1"][0] == p.restart_mps2
+    assert acts["cav_2"][0] == pytest.approx(min(p.cruise_mps2, 1.5)) and acts["cav_3"][0] == 0.0
+    assert all(a.dtype == np.float32 and a.shape == (1,) for a in acts.values())
+
+
+def test_pz_eval_runs_the_expert_reference(tmp_path, capsys):
+    out = tmp_path / "expert.jsonl"
+    pz_eval(["--algo", "expert", "--scenario", "grid_0", "--episodes", "1", "--seed", "3", "--out", str(out)])
+    record = json.loads(out.read_text().splitlines()[0])
+    assert record["algo"] == "expert" and record["scenario"] == "grid_0" and record["seed"] == 3
+    assert record["mean_speed_kmh"] > 0 and "expert" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        pz_eval(["--algo", "expert", str(tmp_path / "x.pt"), "--scenario", "grid_0"])
