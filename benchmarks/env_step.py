@@ -29,8 +29,8 @@ import tempfile
 import time
 
 import mixedautonomy_env as ma
+from mixedautonomy_env.kernel import write_edge_data_request
 from mixedautonomy_env.networks import sumo_version
-from mixedautonomy_env.simulation import write_edge_data_request
 
 LARGEST = ("figure_eight_2", "merge_2", "grid_1", "bottleneck_2")
 NOMINAL = {"faults": [], "control": {"actions": "never"}}

@@ -22,7 +22,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from mixedautonomy_env.config import Detectors as DetectorConfig
-from mixedautonomy_env.simulation import NetworkInfo, Snapshot
+from mixedautonomy_env.kernel import NetworkInfo, Snapshot
 
 DETECTIONS = ("crash", "slow_vehicle", "throughput_drop", "stuck_light")
 

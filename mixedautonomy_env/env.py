@@ -8,7 +8,7 @@ Actions: a CAV gives an acceleration in m/s^2, shape (1,); values outside
 [-max_decel, max_accel] are clipped to the bounds. With ``control.cav_action = "residual"`` (the
 default) it is added on top of the CAV's own IDM car following, and the CAV may then drive faster
 than IDM up to the lane's speed and a safety envelope behind its leader (see
-:func:`~mixedautonomy_env.simulation.safe_speed`), except near junctions with foes and where SUMO's
+:func:`~mixedautonomy_env.kernel.safe_speed`), except near junctions with foes and where SUMO's
 own speed is lower, where SUMO's cap stays and a residual can only slow it down; 0.0 is no command
 at all, so an all-zeros policy is exactly the nominal run. With ``"absolute"`` it is the CAV's whole
 acceleration as in Flow, capped at SUMO's IDM safe speed (so it can brake but not exceed IDM).
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import warnings
 from collections.abc import Mapping
 from typing import Any
@@ -35,6 +34,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
 from mixedautonomy_env import observations as obs_mod
+from mixedautonomy_env.actions import ActionParser
 from mixedautonomy_env.config import (
     ScenarioConfig,
     build_config,
@@ -46,13 +46,14 @@ from mixedautonomy_env.config import (
 from mixedautonomy_env.demand import build_demand, vehicle_types
 from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
 from mixedautonomy_env.faults import Injection, Injectors
+from mixedautonomy_env.kernel import CarFollowing, NetworkInfo, Snapshot, StepRequest
 from mixedautonomy_env.lights import LightController, LightLayout, PhaseCommands, programme_commands
 from mixedautonomy_env.metrics import EpisodeMetrics, fuel_density
 from mixedautonomy_env.networks import build_network
 from mixedautonomy_env.recovery import RecoveryTracker, Twin
 from mixedautonomy_env.rewards import OutflowWindow, relative_gap, team_reward
 from mixedautonomy_env.scenarios import load_scenario
-from mixedautonomy_env.simulation import CarFollowing, NetworkInfo, Snapshot, StepRequest, open_simulation
+from mixedautonomy_env.simulation import open_simulation
 from mixedautonomy_env.slots import SlotTable
 
 logger = logging.getLogger(__name__)
@@ -95,9 +96,6 @@ class MixedAutonomyEnv(ParallelEnv):
         spec = self._network.spec
         self._n_cav, self._n_tl = cfg.control.cav_slots, len(spec.lights)
         self.possible_agents = [f"cav_{i}" for i in range(self._n_cav)] + [f"tl_{i}" for i in range(self._n_tl)]
-        # agent name -> (is a CAV, index): exact names only ("cav_00" or non-ASCII digits are unknown agents)
-        self._agent_index = {a: (i < self._n_cav, i if i < self._n_cav else i - self._n_cav)
-                             for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         cav_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.CAV_FEATURES),), np.float32)
         tl_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.LIGHT_FEATURES),), np.float32)
@@ -122,6 +120,8 @@ class MixedAutonomyEnv(ParallelEnv):
         self._episode_end = self._episode_start + cfg.horizon * cfg.step_length
         self._actions = cfg.control.actions
         self._residual = cfg.control.cav_action == "residual"
+        self._parser = ActionParser(self.possible_agents, self._n_cav, (-cfg.control.max_decel, cfg.control.max_accel),
+                                    tl_act.n, self._residual)
         self._car_following = {name: CarFollowing(vt.accel, vt.decel, vt.emergency_decel, vt.tau, vt.min_gap, vt.delta)
                                for name, vt in vehicle_types(cfg).items()}  # IDM of residual CAV actions
         self._injectors = Injectors(cfg, spec, self._demand.modes)
@@ -209,49 +209,64 @@ class MixedAutonomyEnv(ParallelEnv):
         """Apply one action per agent (missing agents keep nominal behaviour); advance one env step."""
         if not self.agents:
             raise RuntimeError("step() called with no episode running; call reset() first")
-        accel, switch = self._parse_actions(actions)
-        cfg, dt = self.config, self.config.step_length
+        accel, light = self._parser.parse(actions, self._slots.slots)
         under_control = self._actions == "always" or (self._actions == "on_faults" and self._recovery.open)
+        snap = self._advance(self._request(accel, light, under_control))
+        self._snap, self._t = snap, self._t + 1
+        events = self._detect(snap)
+        rows = self._update_slots(snap)
+        reward, terms = self._score(snap, rows, events, under_control)
+        return self._outputs(snap, rows, reward, terms, under_control, tuple(events))
+
+    def _request(self, accel: dict[str, float], light: np.ndarray, under_control: bool) -> StepRequest:
+        """This step's commands: the agents' actions (when under control, never on a faulted vehicle or
+        light) and the fault injectors' calls."""
+        cfg, dt = self.config, self.config.step_length
         faults = self._injectors.plan(self._t * dt, self._snap, self._sim)
-        if not under_control:
-            accel = {}
-        for vid in faults.blocked:
-            accel.pop(vid, None)
+        accel = {v: a for v, a in accel.items() if v not in faults.blocked} if under_control else {}
         if self._programme:
             light_states, light_programs = {}, {self._lights.layout.ids[i]: "0" for i in faults.released}
-            timing = programme_commands(switch if under_control else np.zeros(self._n_tl, np.int64), self._lights,
+            timing = programme_commands(light if under_control else np.zeros(self._n_tl, np.int64), self._lights,
                                         faults.frozen, cfg.control.min_green, cfg.control.max_green, dt)
         else:
-            light_states, light_programs = self._light_commands(under_control, switch == 1, faults.frozen,
+            light_states, light_programs = self._light_commands(under_control, light == 1, faults.frozen,
                                                                 faults.released)
             timing = PhaseCommands({}, ())
         residual, accel = (accel, {}) if self._residual else ({}, accel)
-        req = StepRequest(accel=accel, residual=residual, light_states=light_states, light_programs=light_programs,
-                          light_extend=timing.extend, light_end=timing.end, calls=faults.calls,
-                          noise_sigma=faults.noise_sigma, substeps=cfg.sims_per_step)
-        snap = self._advance(req)
-        self._snap = snap
-        self._t += 1
-        t = self._t * dt
+        return StepRequest(accel=accel, residual=residual, light_states=light_states, light_programs=light_programs,
+                           light_extend=timing.extend, light_end=timing.end, commands=faults.calls,
+                           noise_sigma=faults.noise_sigma, substeps=cfg.sims_per_step)
+
+    def _detect(self, snap: Snapshot) -> list[FaultEvent]:
+        """Run the detectors and the recovery windows on the new snapshot; return this step's events."""
+        t = self._t * self.config.step_length
         events, active = self._detectors.step(t, snap, self._lights_held)
         self.fault_log.extend(events)
         if len(snap.speed):
             self._mean_speed = float(snap.speed.mean())
         self._recovery.step(t, self._mean_speed, events[0].kind if events else None, active)
+        return events
+
+    def _score(self, snap: Snapshot, rows: np.ndarray, events: list[FaultEvent], under_control: bool
+               ) -> tuple[float, dict[str, float]]:
+        """The team reward and its terms; feeds the episode metrics."""
         twin = self._recovery.twin
         twin_speed = float(twin.speed[min(self._t, len(twin.speed)) - 1]) if twin is not None else None
-        rows = self._update_slots(snap)
         crashes = sum(e.kind == "crash" for e in events)
         reward, terms = self._reward(snap, rows, crashes,
                                      relative_gap(self._mean_speed, twin_speed) if twin is not None else 0.0)
         self._metrics.add(snap, reward, crashes, len(events), under_control,
                           max(twin_speed - self._mean_speed, 0.0) if twin is not None else None)
-        truncated = self._t >= cfg.horizon
+        return reward, terms
+
+    def _outputs(self, snap: Snapshot, rows: np.ndarray, reward: float, terms: dict[str, float],
+                 under_control: bool, events: tuple[FaultEvent, ...]):
+        """PettingZoo's five dicts; at the horizon the infos carry the episode summary."""
+        truncated = self._t >= self.config.horizon
         obs = self._observe(snap, rows)
         rewards = dict.fromkeys(self.agents, reward)
         terminations = dict.fromkeys(self.agents, False)
         truncations = dict.fromkeys(self.agents, truncated)
-        events = tuple(events)
         infos = {a: self._agent_info(a, rows, terms, under_control, events) for a in self.agents}
         if truncated:
             self.last_episode = self._episode_summary()
@@ -433,32 +448,6 @@ class MixedAutonomyEnv(ParallelEnv):
                 f"demand.cavs - lower them or lengthen the network"
             )
 
-    def _parse_actions(self, actions: Mapping[str, Any]) -> tuple[dict[str, float], np.ndarray]:
-        if not isinstance(actions, Mapping):
-            raise TypeError(f"actions must be a dict of agent -> action, got {type(actions).__name__}")
-        accel: dict[str, float] = {}
-        switch = np.zeros(self._n_tl, dtype=np.int64)
-        n_light = 3 if self._programme else 2
-        lo, hi = -self.config.control.max_decel, self.config.control.max_accel
-        slots, index = self._slots.slots, self._agent_index
-        for agent, action in actions.items():
-            cav, i = index.get(agent, _UNKNOWN_AGENT)
-            if cav:
-                if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
-                    a = float(action[0])  # fast path for the common case
-                    if not math.isfinite(a):
-                        raise ValueError(f"action for {agent} is {a}; accelerations must be finite (m/s^2)")
-                else:
-                    a = _accel_value(agent, action)
-                if slots[i] is not None and (a != 0.0 or not self._residual):  # residual 0: no command
-                    accel[slots[i]] = min(max(a, lo), hi)
-            elif cav is False:
-                ok = type(action) in _INTS and 0 <= action < n_light
-                switch[i] = action if ok else _light_value(agent, action, n_light)
-            else:
-                raise ValueError(f"action for unknown agent {agent!r}; this scenario's agents are "
-                                 f"{_agent_range(self.possible_agents)}")
-        return accel, switch
 
     def _update_slots(self, snap: Snapshot) -> np.ndarray:
         self._rows = SlotTable.rows(self._slots.update(snap.cav_ids), snap.cav_ids)
@@ -493,54 +482,7 @@ class MixedAutonomyEnv(ParallelEnv):
                 "faults": events, "reward_terms": dict(terms)}
 
 
-_INTS = (int, np.int64, np.int32)
 TWIN_CACHE = 256  # fault-free twins kept per env (one per SUMO seed; ~16 kB each at 1000 steps)
-_UNKNOWN_AGENT = (None, -1)  # _parse_actions: not one of the env's agent names
-
-
-def _agent_range(agents: list[str]) -> str:
-    kinds: dict[str, int] = {}
-    for a in agents:
-        kind = a.split("_")[0]
-        kinds[kind] = kinds.get(kind, 0) + 1
-    return ", ".join(f"{k}_0..{k}_{n - 1}" for k, n in kinds.items()) or "none"
-
-
-def _accel_value(agent: str, action: Any) -> float:
-    """One finite acceleration (m/s^2) from a CAV action of shape (1,) or a scalar."""
-    if isinstance(action, np.ndarray):
-        if action.shape not in ((1,), ()):
-            raise ValueError(f"action for {agent} must have shape (1,), got {action.shape}")
-        if action.dtype.kind not in "fiu":
-            raise TypeError(f"action for {agent} must be a real number array, got dtype {action.dtype}")
-        value = float(action.reshape(-1)[0])
-    elif isinstance(action, (int, float, np.floating, np.integer)) and not isinstance(action, (bool, np.bool_)):
-        value = float(action)
-    elif isinstance(action, (list, tuple)) and len(action) == 1:
-        return _accel_value(agent, np.asarray(action))
-    else:
-        raise TypeError(
-            f"action for {agent} must be a float array of shape (1,), got {type(action).__name__} {action!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"action for {agent} is {value}; accelerations must be finite numbers (m/s^2)")
-    return value
-
-
-_LIGHT_MEANING = {2: "0 (keep) or 1 (switch)", 3: "0 (follow the programme), 1 (extend green) or 2 (end green)"}
-
-
-def _light_value(agent: str, action: Any, n: int) -> int:
-    """A light action 0..n-1 from an integer, or an integer array of shape () or (1,)."""
-    if isinstance(action, np.ndarray):
-        if action.shape not in ((), (1,)) or action.dtype.kind not in "iu":
-            raise TypeError(f"action for {agent} must be an integer {_LIGHT_MEANING[n]}, got array "
-                            f"{action.dtype} {action.shape}")
-        action = action.reshape(-1)[0]
-    if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
-        raise TypeError(f"action for {agent} must be an integer {_LIGHT_MEANING[n]}, got {action!r}")
-    if not 0 <= action < n:
-        raise ValueError(f"action for {agent} must be {_LIGHT_MEANING[n]}, got {action}")
-    return int(action)
 
 
 def _resolve_config(scenario: str | ScenarioConfig, overrides: Mapping[str, Any]) -> ScenarioConfig:

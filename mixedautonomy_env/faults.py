@@ -30,8 +30,8 @@ import numpy as np
 
 from mixedautonomy_env.config import FaultSpec, ScenarioConfig
 from mixedautonomy_env.demand import _flows, episode_seconds, initial_vehicles
+from mixedautonomy_env.kernel import AddVehicle, BrakeTo, Command, HoldSignal, SetSpeed, SetSpeedMode, Snapshot
 from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec, build_spec
-from mixedautonomy_env.simulation import Snapshot
 
 VEHICLE_FAULTS = ("stall", "hard_brake", "aggressive_driver")
 AGGRESSIVE_SPEED_MODE = 0  # SUMO: no safe-speed, acceleration, deceleration or right-of-way checks
@@ -56,7 +56,7 @@ class _Active:
     target: str = ""
     light: int = -1
     surge: dict[str, float] = field(default_factory=dict)  # entry route -> fractional vehicles owed
-    restore: list[tuple[str, str, tuple]] = field(default_factory=list)
+    restore: list[Command] = field(default_factory=list)
     hold_from: float | None = None  # hard_brake: when the braking vehicle has stopped
 
 
@@ -64,7 +64,7 @@ class _Active:
 class Commands:
     """What the active faults ask of the next step."""
 
-    calls: list[tuple[str, str, tuple]] = field(default_factory=list)
+    calls: list[Command] = field(default_factory=list)  # kernel commands for the next step (typed)
     blocked: set[str] = field(default_factory=set)  # vehicles whose agent commands are ignored
     frozen: set[int] = field(default_factory=set)  # lights that neither agents nor programmes switch
     released: set[int] = field(default_factory=set)  # lights unfrozen this step
@@ -133,24 +133,23 @@ class Injectors:
                 return None  # no suitable vehicle now: the fault does not happen
             a.target = vid
             if kind == "stall":
-                out.calls.append(("vehicle", "setSpeed", (vid, 0.0)))
-                a.restore = [("vehicle", "setSpeed", (vid, -1.0))]
+                out.calls.append(SetSpeed(vid, 0.0))
+                a.restore = [SetSpeed(vid, -1.0)]
             elif kind == "hard_brake":  # brake at `decel` to a standstill, stand until the end
                 v = float(snap.speed[snap.ids.index(vid)])
-                out.calls.append(("vehicle", "slowDown", (vid, 0.0, max(v / spec.decel, self._step))))
+                out.calls.append(BrakeTo(vid, 0.0, max(v / spec.decel, self._step)))
                 a.hold_from = t + v / spec.decel
-                a.restore = [("vehicle", "setSpeed", (vid, -1.0))]
+                a.restore = [SetSpeed(vid, -1.0)]
             else:
-                speed_mode = self._modes.get(sim.call("vehicle", "getTypeID", vid), (31, 0))[0]
-                limit = sim.call("vehicle", "getAllowedSpeed", vid)
-                out.calls += [("vehicle", "setSpeedMode", (vid, AGGRESSIVE_SPEED_MODE)),
-                              ("vehicle", "setSpeed", (vid, limit * spec.speed_factor))]
-                a.restore = [("vehicle", "setSpeed", (vid, -1.0)), ("vehicle", "setSpeedMode", (vid, speed_mode))]
+                speed_mode = self._modes.get(sim.vehicle_type(vid), (31, 0))[0]
+                limit = sim.allowed_speed(vid)
+                out.calls += [SetSpeedMode(vid, AGGRESSIVE_SPEED_MODE), SetSpeed(vid, limit * spec.speed_factor)]
+                a.restore = [SetSpeed(vid, -1.0), SetSpeedMode(vid, speed_mode)]
             out.blocked.add(vid)
         elif kind == "signal_failure":
             i = self._pick_light(spec.target)
             a.light, a.target = i, self._lights[i]
-            out.calls.append(("trafficlight", "setRedYellowGreenState", (a.target, snap.light_state[i])))
+            out.calls.append(HoldSignal(a.target, snap.light_state[i]))
             out.frozen.add(i)
         elif kind == "demand_surge":
             a.surge = {route: 0.0 for route in self._surge_routes(spec.target)}
@@ -172,7 +171,7 @@ class Injectors:
         elif a.target:
             out.blocked.add(a.target)
             if a.hold_from is not None and t >= a.hold_from - 1e-9:  # hard_brake: stopped, now stand
-                out.calls.append(("vehicle", "setSpeed", (a.target, 0.0)))
+                out.calls.append(SetSpeed(a.target, 0.0))
                 a.hold_from = None
 
     def _finish(self, a: _Active, t: float, snap: Snapshot, out: Commands, gone: bool) -> None:
@@ -194,7 +193,7 @@ class Injectors:
             pool = [rule] if rule in snap.ids else []
         order = self._rng.permutation(len(pool)) if pool else []
         for i in order:  # the first one on an ordinary, non-exit road
-            road = sim.call("vehicle", "getRoadID", pool[i])
+            road = sim.road(pool[i])
             if road and not road.startswith(":") and road not in self._exits:
                 return pool[i]
         return None
@@ -224,8 +223,7 @@ class Injectors:
                     vtype = "human_lc" if self._rng.random() < self._lc_share else "human"
                 vid = f"{'cav' if vtype == 'cav' else 'human'}_surge.{self._surge_count}"
                 self._surge_count += 1
-                out.calls.append(("vehicle", "add", (vid, route, vtype, "now", self._depart_lane, "base",
-                                                     f"{speed:g}")))
+                out.calls.append(AddVehicle(vid, route, vtype, self._depart_lane, speed))
             a.surge[route] = owed
 
 

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from mixedautonomy_env.simulation import Snapshot
+from mixedautonomy_env.kernel import Snapshot
 
 METRICS: dict[str, str] = {
     "crashes": "count",

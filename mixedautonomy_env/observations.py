@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedautonomy_env.kernel import LOOKAHEAD, NetworkInfo, Snapshot
 from mixedautonomy_env.lights import LightController
-from mixedautonomy_env.simulation import LOOKAHEAD, NetworkInfo, Snapshot
 
 CAV_FEATURES = ("speed", "leader_speed", "leader_gap", "follower_speed", "follower_gap",
                 "speed_limit", "dist_to_junction", "lane", "present")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mixedautonomy_env.simulation import NetworkInfo
+from mixedautonomy_env.kernel import NetworkInfo
 
 BACKGROUND = (24, 28, 32)
 LANE = (90, 94, 100)

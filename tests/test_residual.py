@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from mixedautonomy_env.simulation import CarFollowing, idm_speed, safe_speed
+from mixedautonomy_env.kernel import CarFollowing, idm_speed, safe_speed
 
 CAV = CarFollowing(accel=2.6, decel=4.5, emergency_decel=9.0, tau=1.0, min_gap=2.5, delta=4.0)
 

@@ -1,0 +1,726 @@
+"""The libsumo kernel: the one module that calls SUMO.
+
+:class:`Kernel` drives one SUMO simulation through libsumo: start/load, stepping, the typed
+:data:`Command` s that faults send, the residual and absolute CAV commands, light timing, collisions,
+emissions and the per-step :class:`Snapshot` of numpy arrays that everything else (observations,
+rewards, faults, metrics) is computed from. Where it runs (this process or a worker) is
+:mod:`mixedautonomy_env.simulation`'s business.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+from xml.etree import ElementTree
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+LOOKAHEAD = 200.0  # m, how far ahead/behind leaders and followers are searched
+
+
+@dataclass(frozen=True)
+class LaneInfo:
+    """Static data of one lane (internal junction lanes included)."""
+
+    edge: str
+    index: int
+    length: float  # m
+    max_speed: float  # m/s
+    edge_lanes: int
+    links: tuple[tuple[str, str], ...]  # (next lane, internal lane leading there or "")
+
+
+@dataclass(frozen=True)
+class NetworkInfo:
+    """Static data read from the loaded network once per simulation start."""
+
+    lanes: dict[str, LaneInfo]
+    edges: tuple[str, ...]  # non-internal edges in SUMO's order
+    lights: tuple[str, ...]
+    light_links: dict[str, tuple[tuple[str, str], ...]]  # light -> (incoming lane, outgoing lane) per link
+    light_states: dict[str, str]  # light -> its programme's current state at load
+
+
+@dataclass(frozen=True)
+class Collision:
+    """One collision reported by SUMO (junction collisions included)."""
+
+    time: float  # s
+    collider: str
+    victim: str
+    kind: str  # SUMO's collision type: "collision", "frontal", "junction", ...
+    lane: str
+    pos: float  # m along the lane
+
+
+class CarFollowing(NamedTuple):
+    """One vehicle type's IDM parameters (SUMO's vType attribute in brackets), for residual commands."""
+
+    accel: float  # m/s^2, maximum acceleration [accel]
+    decel: float  # m/s^2, comfortable deceleration [decel]
+    emergency_decel: float  # m/s^2 [emergencyDecel]
+    tau: float  # s, desired time headway [tau]
+    min_gap: float  # m, standstill gap [minGap]
+    delta: float = 4.0  # acceleration exponent [delta]
+
+
+ENVELOPE_MARGIN = 0.5  # m, kept beyond minGap by the residual safety envelope (SUMO counts a gap below
+# minGap as a collision)
+IDM_STEPPING = 0.25  # s, SUMO's default idmStepping: its IDM integrates one step in round(dt / 0.25) parts
+_EPS = 1e-3  # SUMO's NUMERICAL_EPS
+
+
+def idm_speed(cf: CarFollowing, v: float, v0: float, dt: float, gap: float = math.inf,
+              v_lead: float = 0.0) -> float:
+    """SUMO's IDM speed after one step of ``dt`` s (MSCFModel_IDM::_v and finalizeSpeed), in m/s.
+
+    ``v`` own speed, ``v0`` desired speed (the lane's allowed speed for the vehicle), ``gap`` the
+    bumper-to-bumper gap to the leader (m) and ``v_lead`` its speed; ``gap`` = inf is the free road.
+    a = accel * (1 - (v/v0)^delta - (s*/s)^2), s* = minGap + max(0, v*tau + v*(v - v_lead) /
+    (2*sqrt(accel*decel))), integrated in round(dt / IDM_STEPPING) Euler parts (at least 1) as SUMO
+    does, the gap shrinking by the closing distance of each part; braking is bounded by
+    ``emergency_decel`` as in SUMO. Junctions, lights and lane ends, which SUMO's own IDM also sees,
+    are not modelled.
+    """
+    if gap == math.inf:  # SUMO's freeSpeed: 1e6 m to a "leader" at the desired speed, no minGap
+        gap, v_lead, s0 = 1e6, v0, 0.0
+    else:
+        s0 = cf.min_gap
+    steps = max(1, int(dt / IDM_STEPPING + 0.5))
+    h, two_sqrt_ab, v0 = dt / steps, 2.0 * math.sqrt(cf.accel * cf.decel), max(_EPS, v0)
+    speed = v
+    for _ in range(steps):
+        s = max(0.0, speed * cf.tau + speed * (speed - v_lead) / two_sqrt_ab) + s0
+        gap = max(_EPS, gap)
+        speed = max(0.0, speed + cf.accel * (1.0 - (speed / v0) ** cf.delta - (s * s) / (gap * gap)) * h)
+        gap -= max(0.0, (speed - v_lead) * h)
+    return max(speed, v - cf.emergency_decel * dt, 0.0)
+
+
+def safe_speed(gap: float, v_lead: float, decel: float, lead_decel: float, dt: float,
+               margin: float = ENVELOPE_MARGIN) -> float:
+    """The residual safety envelope: the largest next speed (m/s) from which a vehicle can still stop
+    behind its leader if the leader brakes at ``lead_decel`` from now on (a Gipps/Krauss safe speed).
+
+    ``gap`` (m) is the gap beyond the follower's minGap (what ``vehicle.getLeader`` gives), ``v_lead``
+    the leader's speed (m/s), ``decel`` the follower's braking (m/s^2), ``dt`` the step (s). The
+    follower drives one step at the returned speed v (reaction), then brakes at ``decel``: it covers at
+    most v*dt + v^2 / (2*decel); the leader, braking in Euler steps, covers at least
+    max(v_lead - lead_decel*dt, 0)^2 / (2*lead_decel). Requiring both to leave ``margin`` m:
+
+        v = -decel*dt + sqrt((decel*dt)^2 + 2*decel*(gap - margin + max(v_lead - lead_decel*dt, 0)^2
+            / (2*lead_decel)))
+
+    and 0 where the bracket is negative. With ``lead_decel`` >= ``decel`` the gap only shrinks until
+    the follower stops, so the end positions bound it all the way.
+    """
+    room = gap - margin + max(v_lead - lead_decel * dt, 0.0) ** 2 / (2.0 * lead_decel)
+    if room <= 0.0:
+        return 0.0
+    bt = decel * dt
+    return -bt + math.sqrt(bt * bt + 2.0 * decel * room)
+
+
+@dataclass(frozen=True)
+class SetSpeed:
+    """Hold a vehicle at ``speed`` m/s (SUMO's setSpeed); a negative speed hands it back to its
+    car-following model."""
+
+    vehicle: str
+    speed: float
+
+
+@dataclass(frozen=True)
+class BrakeTo:
+    """Brake a vehicle linearly to ``speed`` m/s over ``duration`` s (SUMO's slowDown)."""
+
+    vehicle: str
+    speed: float
+    duration: float
+
+
+@dataclass(frozen=True)
+class SetSpeedMode:
+    """Set a vehicle's SUMO speed mode (bit field: safe speed 1, max accel 2, max decel 4, ...)."""
+
+    vehicle: str
+    mode: int
+
+
+@dataclass(frozen=True)
+class HoldSignal:
+    """Show ``state`` on a light until its programme is set again (SUMO's setRedYellowGreenState)."""
+
+    light: str
+    state: str
+
+
+@dataclass(frozen=True)
+class AddVehicle:
+    """Insert a vehicle now on ``route`` (SUMO's vehicle.add with departLane ``lane``, speed m/s)."""
+
+    vehicle: str
+    route: str
+    vtype: str
+    lane: str
+    speed: float
+
+
+Command = SetSpeed | BrakeTo | SetSpeedMode | HoldSignal | AddVehicle  # what fault injection may ask
+
+
+@dataclass
+class StepRequest:
+    """What to do in one env step: commands first, then ``substeps`` SUMO steps.
+
+    ``accel`` (m/s^2) is applied at every substep to each named vehicle as Flow does:
+    v_next = max(v + a*dt, 0) through ``slowDown`` for one step. ``light_states`` are set once at
+    the start; ``light_programs`` hand a light back to its own programme; ``light_extend`` makes the
+    current phase of a light last at least that many s more, ``light_end`` ends it now (SUMO's
+    ``setPhaseDuration``: the programme's next phase follows). ``commands`` are the fault injectors'
+    :data:`Command` s, applied once before the substeps, e.g. ``SetSpeed("human_main.3", 0.0)``. With
+    ``noise_sigma`` > 0 every vehicle's speed after each substep moves by N(0, sigma) * dt, i.e. its
+    applied acceleration gets Gaussian noise (from the kernel's generator, seeded at start).
+
+    ``residual`` (m/s^2) is added at every substep on top of the vehicle's own IDM car following,
+    within a safety envelope behind its leader (see :func:`idm_speed`, :func:`safe_speed` and
+    ``Kernel._residual_speed``); a vehicle left out gets no command and SUMO drives it. While a vehicle
+    has a residual its speed mode has the safe-speed bit cleared (except near junctions with foes and
+    where SUMO's own speed is lower), and it gets its configured mode back at the first step without
+    one. Name a vehicle in ``accel`` or ``residual``, not both.
+    """
+
+    accel: dict[str, float] = field(default_factory=dict)
+    residual: dict[str, float] = field(default_factory=dict)
+    light_states: dict[str, str] = field(default_factory=dict)
+    light_programs: dict[str, str] = field(default_factory=dict)
+    light_extend: dict[str, float] = field(default_factory=dict)
+    light_end: tuple[str, ...] = ()
+    commands: list[Command] = field(default_factory=list)
+    noise_sigma: float = 0.0  # m/s^2, Gaussian noise on every vehicle's applied acceleration
+    substeps: int = 1
+
+
+@dataclass
+class Snapshot:
+    """The state after one env step (or after reset), as plain arrays.
+
+    Vehicle arrays follow ``ids`` (SUMO's order). CAV arrays follow ``cav_ids`` (departure order).
+    Gaps are bumper to bumper (m), ``inf`` where there is no leader/follower within LOOKAHEAD.
+    Departures, arrivals and collisions are gathered over all of the step's substeps.
+    """
+
+    time: float  # s
+    ids: tuple[str, ...]
+    speed: np.ndarray  # m/s
+    cav_ids: tuple[str, ...]
+    cav_speed: np.ndarray
+    cav_lane: tuple[str, ...]
+    cav_lane_pos: np.ndarray  # m
+    cav_leader: tuple[str, ...]  # "" if none
+    cav_leader_speed: np.ndarray
+    cav_leader_gap: np.ndarray
+    cav_follower: tuple[str, ...]
+    cav_follower_speed: np.ndarray
+    cav_follower_gap: np.ndarray
+    light_state: tuple[str, ...]  # current signal strings, in NetworkInfo.lights order
+    approach_halting: np.ndarray  # [lights, 4] halting vehicles per approach edge
+    approach_speed: np.ndarray  # [lights, 4] mean speed per approach edge, m/s
+    departed: tuple[str, ...]
+    arrived: tuple[str, ...]
+    collisions: tuple[Collision, ...]
+    pending: int  # vehicles loaded but not yet inserted (insertion backlog)
+    slow_ids: tuple[str, ...] = ()  # vehicles below the kernel's slow_speed
+    slow_lanes: tuple[str, ...] = ()  # their lanes
+    removed: tuple[str, ...] = ()  # vehicles taken out after a crash (not counted as arrived)
+
+
+class Kernel:
+    """One libsumo simulation. Only this class calls libsumo."""
+
+    def __init__(self) -> None:
+        import libsumo
+
+        self._k = libsumo
+        self._running = False
+        self.info: NetworkInfo | None = None
+        self._modes: dict[str, tuple[int, int]] = {}
+        self._cavs: dict[str, None] = {}  # CAVs in the network, departure order
+        self._approach_edges: tuple[str, ...] = ()
+        self._crashed: dict[str, float] = {}  # vehicle -> time of its first collision (s), until removed
+        self._crash_stand = -1.0  # s a crashed vehicle stands before it is removed; < 0: never removed
+        self._car_following: dict[str, CarFollowing] = {}  # vehicle type -> IDM parameters (residuals)
+        self._commanded: dict[str, tuple[CarFollowing, int]] = {}  # residual vehicle -> (IDM, its mode)
+        self._uncapped: set[str] = set()  # commanded vehicles whose safe-speed bit is cleared now
+        self._predicted: dict[str, float] = {}  # commanded vehicle -> this IDM's speed for the last substep
+        self._conflicts: dict[str, tuple[float, tuple[str, ...]]] = {}  # lane -> the next junction lane
+        # with foes: m from the lane's end to it (see _conflict_ahead) and its foe lanes
+        self._foes: dict[str, tuple[str, ...]] = {}  # internal lane -> its foe lanes
+        self._dt = 1.0
+        self._tmp: str | None = None  # folder for SUMO's edge-data output
+        # Hot-path getters bound once; libsumo's raw SWIG functions skip a Python wrapper frame.
+        f = _Functions(libsumo)
+        self._step_fn = f("simulation", "step", fallback=libsumo.simulationStep)
+        self._speed, self._slow_down = f("vehicle", "getSpeed"), f("vehicle", "slowDown")
+        self._ids, self._departed = f("vehicle", "getIDList"), f("simulation", "getDepartedIDList")
+        self._arrived, self._collisions = f("simulation", "getArrivedIDList"), f("simulation", "getCollisions")
+        self._leader, self._follower = f("vehicle", "getLeader"), f("vehicle", "getFollower")
+        self._lane_id, self._lane_pos = f("vehicle", "getLaneID"), f("vehicle", "getLanePosition")
+        self._min_gap, self._expected = f("vehicle", "getMinGap"), f("simulation", "getMinExpectedNumber")
+        self._e_speed = f("edge", "getLastStepMeanSpeed")
+        self._e_halting = f("edge", "getLastStepHaltingNumber")
+        self._tl_state = f("trafficlight", "getRedYellowGreenState")
+        self._set_previous_speed = f("vehicle", "setPreviousSpeed")
+        self._allowed, self._decel = f("vehicle", "getAllowedSpeed"), f("vehicle", "getDecel")
+        self._lane_count = f("lane", "getLastStepVehicleNumber")
+        self._without_traci = f("vehicle", "getSpeedWithoutTraCI")
+        self._slow_speed = 0.0
+        self._noise = np.random.default_rng(0)
+        self.sumo_seconds = 0.0  # wall time spent inside SUMO's own step, for benchmarks
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self, args: list[str], modes: dict[str, tuple[int, int]], approaches: dict[str, tuple[str, ...]],
+              step_length: float, totals_window: tuple[float, float], slow_speed: float = 0.0,
+              noise_seed: int = 0, car_following: dict[str, CarFollowing] | None = None) -> NetworkInfo:
+        """Start (first call) or reload SUMO with ``args``; return the static network data.
+
+        ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
+        ``approaches`` maps each traffic light to its 4 incoming edges (for queue and speed readings),
+        in the caller's light order: ``NetworkInfo.lights`` and every per-light array of the snapshot
+        follow that order, not SUMO's (which sorts ids as strings: center0, center1, center10, ...).
+        ``totals_window`` (begin, end) in s is the span of SUMO's own edge-based emission and traffic
+        totals, read back with :meth:`episode_totals` once the simulation reaches ``end``.
+        Vehicles below ``slow_speed`` (m/s) have their lanes reported in each snapshot.
+        ``noise_seed`` seeds the acceleration noise of :attr:`StepRequest.noise_sigma`.
+        ``car_following`` maps a vehicle type to its IDM parameters, used for
+        :attr:`StepRequest.residual`; a type left out is read from SUMO on its first residual (with
+        SUMO's default delta, 4). Pass it positionally through a :class:`WorkerSimulation`.
+        """
+        args = [*args, "-a", self._edge_data_file(*totals_window)]
+        self._slow_speed = slow_speed
+        self._noise = np.random.default_rng(noise_seed)
+        if self._running:
+            self._k.load(args)
+        else:
+            self._k.start(["sumo", *args])
+            self._running = True
+        self._modes, self._dt = dict(modes), step_length
+        self._approach_edges = tuple(edge for approach in approaches.values() for edge in approach)  # 4 per light
+        self._cavs = {}
+        self._crashed = {}
+        self._car_following = {vtype: CarFollowing(*cf) for vtype, cf in (car_following or {}).items()}
+        self._commanded, self._uncapped, self._predicted = {}, set(), {}
+        action, stand = _option(args, "--collision.action", "teleport"), _option(args, "--collision.stoptime", "0")
+        self._crash_stand = float(stand) if action == "remove" else -1.0
+        if self.info is None:
+            self.info = self._read_network(tuple(approaches))
+        return self.info
+
+    def _edge_data_file(self, begin: float, end: float) -> str:
+        if self._tmp is None:
+            self._tmp = tempfile.mkdtemp(prefix="mixedautonomy-")
+        return write_edge_data_request(self._tmp, begin, end)
+
+    def episode_totals(self) -> dict[str, float]:
+        """SUMO's own totals over the episode: CO2 and fuel (mg), vehicle-metres driven (m).
+
+        SUMO writes them when the simulation reaches ``episode_end``; before that they are 0.
+        """
+        totals = {"co2_mg": 0.0, "fuel_mg": 0.0, "distance_m": 0.0}
+        for edge in _edges_in(os.path.join(self._tmp or "", "emissions.xml")):
+            totals["co2_mg"] += float(edge.get("CO2_abs", 0.0))
+            totals["fuel_mg"] += float(edge.get("fuel_abs", 0.0))
+        for edge in _edges_in(os.path.join(self._tmp or "", "traffic.xml")):
+            totals["distance_m"] += float(edge.get("sampledSeconds", 0.0)) * float(edge.get("speed", 0.0))
+        return totals
+
+    def close(self) -> None:
+        if self._running:
+            self._k.close()
+            self._running = False
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def _read_network(self, lights: tuple[str, ...]) -> NetworkInfo:
+        """Static network data; ``lights`` gives the order of the traffic lights (SUMO's set)."""
+        k = self._k
+        lanes = {}
+        for lane in k.lane.getIDList():
+            edge = k.lane.getEdgeID(lane)
+            links = tuple((link[0], link[4]) for link in k.lane.getLinks(lane))
+            lanes[lane] = LaneInfo(edge, int(lane.rsplit("_", 1)[1]), k.lane.getLength(lane),
+                                   k.lane.getMaxSpeed(lane), k.edge.getLaneNumber(edge), links)
+        edges = tuple(e for e in k.edge.getIDList() if not e.startswith(":"))
+        if sorted(lights) != sorted(k.trafficlight.getIDList()):
+            raise RuntimeError(f"the network's traffic lights {sorted(k.trafficlight.getIDList())} are not the "
+                               f"expected {sorted(lights)}; delete the network cache ($MIXEDAUTONOMY_CACHE)")
+        links = {
+            tl: tuple((group[0][0], group[0][1]) if group else ("", "")
+                      for group in k.trafficlight.getControlledLinks(tl))
+            for tl in lights
+        }
+        states = {tl: k.trafficlight.getRedYellowGreenState(tl) for tl in lights}
+        return NetworkInfo(lanes, edges, lights, links, states)
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, req: StepRequest) -> Snapshot:
+        """Apply the request's commands, advance ``req.substeps`` SUMO steps, return the snapshot."""
+        k = self._k
+        if self._commanded:  # no residual any more: the configured mode back, before faults set their own
+            self._release(req.residual)
+        for tl, state in req.light_states.items():
+            k.trafficlight.setRedYellowGreenState(tl, state)
+        for tl, program in req.light_programs.items():
+            k.trafficlight.setProgram(tl, program)
+        for tl in req.light_end:
+            k.trafficlight.setPhaseDuration(tl, 0.0)
+        if req.light_extend:
+            now = k.simulation.getTime()
+            for tl, at_least in req.light_extend.items():
+                if k.trafficlight.getNextSwitch(tl) - now < at_least - 1e-9:
+                    k.trafficlight.setPhaseDuration(tl, at_least)
+        self._apply(req.commands)
+        residual = self._command(req.residual) if req.residual else {}  # after faults' calls (restores)
+        departed, arrived, removed, collisions = [], [], [], []
+        accel, speed, slow_down, dt = req.accel, self._speed, self._slow_down, self._dt
+        clock = time.perf_counter
+        for _ in range(req.substeps):
+            if self._crashed:  # crashed vehicles stand: no commands, no fault may drive them on
+                accel = {v: a for v, a in accel.items() if v not in self._crashed}
+                residual = {v: c for v, c in residual.items() if v not in self._crashed}
+                for vid in self._crashed:
+                    k.vehicle.setSpeed(vid, 0.0)
+            for vid, a in accel.items():
+                slow_down(vid, max(speed(vid) + a * dt, 0.0), 1e-3)
+            for vid, (a, cf, mode) in residual.items():
+                v_cmd = self._residual_speed(vid, a, cf, mode)
+                if v_cmd is not None:
+                    slow_down(vid, v_cmd, 1e-3)
+            t0 = clock()
+            self._step_fn(0.0)
+            self.sumo_seconds += clock() - t0
+            new = self._departed()
+            if new:
+                self._on_depart(new)
+                departed.extend(new)
+            gone = self._arrived()
+            if gone:
+                for vid in gone:  # SUMO lists vehicles removed after a crash as arrived too
+                    (removed if self._crashed.pop(vid, None) is not None else arrived).append(vid)
+                if accel or residual:  # no more commands for vehicles that left during this step
+                    gone_set = set(gone)
+                    accel = {v: a for v, a in accel.items() if v not in gone_set}
+                    residual = {v: c for v, c in residual.items() if v not in gone_set}
+                if self._commanded:
+                    for vid in gone:
+                        self._forget(vid)
+            for c in self._collisions():
+                collisions.append(Collision(k.simulation.getTime(), c.collider, c.victim, c.type, c.lane, c.pos))
+                self._on_crash((c.collider, c.victim), k.simulation.getTime())
+                if self._commanded:  # a crashed vehicle keeps the mode _on_crash gave it
+                    self._forget(c.collider)
+                    self._forget(c.victim)
+            if self._crashed and self._crash_stand >= 0:
+                removed.extend(self._remove_crashed(k.simulation.getTime()))
+            if req.noise_sigma > 0:
+                self._add_noise(req.noise_sigma)
+        return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions), tuple(removed))
+
+    def _release(self, residual: dict[str, float]) -> None:
+        """Give the vehicles commanded last step but not in ``residual`` their configured speed mode."""
+        for vid in [v for v in self._commanded if v not in residual]:
+            if vid in self._uncapped:
+                self._k.vehicle.setSpeedMode(vid, self._commanded[vid][1])
+            self._forget(vid)
+
+    def _forget(self, vid: str) -> None:
+        """Drop a vehicle from the residual bookkeeping (no more commands; gone, crashed or released)."""
+        self._commanded.pop(vid, None)
+        self._uncapped.discard(vid)
+        self._predicted.pop(vid, None)
+
+    def _command(self, residual: dict[str, float]) -> dict[str, tuple[float, CarFollowing, int]]:
+        """vehicle -> (residual, IDM parameters, configured speed mode) for this step's commands."""
+        out = {}
+        for vid, a in residual.items():
+            if vid in self._crashed:
+                continue
+            if vid not in self._commanded:
+                vtype = self._k.vehicle.getTypeID(vid)
+                self._commanded[vid] = (self._car_following_of(vtype), self._modes.get(vtype, (31, 1621))[0])
+            out[vid] = (a, *self._commanded[vid])
+        return out
+
+    def _car_following_of(self, vtype: str) -> CarFollowing:
+        if vtype not in self._car_following:  # not given at start: read from SUMO (delta: SUMO's default)
+            t = self._k.vehicletype
+            self._car_following[vtype] = CarFollowing(t.getAccel(vtype), t.getDecel(vtype), t.getEmergencyDecel(vtype),
+                                                      t.getTau(vtype), t.getMinGap(vtype))
+        return self._car_following[vtype]
+
+    def _residual_speed(self, vid: str, a_res: float, cf: CarFollowing, mode: int) -> float | None:
+        """The speed (m/s) to command for one substep: clip(v_idm + a_res*dt, 0, v_max), with v_idm the
+        IDM speed (:func:`idm_speed`) and v_max = min(allowed speed, max(envelope, v_idm)), the envelope
+        being :func:`safe_speed` behind the leader within LOOKAHEAD, which is assumed to brake at
+        max(own decel, its decel): it bounds what a residual adds, never IDM itself (IDM following a
+        braking leader can be below it, and SUMO drives it so without a command).
+
+        The vehicle's safe-speed bit (1) is cleared, so that SUMO does not cap the command at its IDM
+        speed, except where SUMO knows of more than the leader: there it keeps its configured mode and
+        SUMO caps the command at its own safe speed, junction rules included, so a residual can only
+        slow it down (a positive one gets no command, None: SUMO drives as without one, since its cap
+        would drop the emergency-braking bound of its own speed). That is where
+
+        * SUMO's own speed for the last substep (``getSpeedWithoutTraCI``) was below this IDM's for it
+          (junction yielding, lane ends, stops), or
+        * it is within its braking reach v^2 / (2*decel) + v*(tau + dt) + minGap m of a junction with
+          foe lanes (crossings, merges, zipper lane drops, lights), or inside one: SUMO applies the
+          right-of-way and red-light bits only through the safe-speed cap. Always if the configured
+          mode regards right of way (8) or red lights (16); if it regards neither but foes inside the
+          junction (32 not set: Flow's figure eight, mode 1) only while a foe lane there is occupied.
+        """
+        v, v0, dt = self._speed(vid), self._allowed(vid), self._dt
+        lead, gap = self._leader(vid, LOOKAHEAD)
+        if lead:
+            v_lead = self._speed(lead)
+            v_next = idm_speed(cf, v, v0, dt, gap + cf.min_gap, v_lead)
+            v_max = min(v0, max(safe_speed(gap, v_lead, cf.decel, max(cf.decel, self._decel(lead)), dt), v_next))
+        else:
+            v_next, v_max = idm_speed(cf, v, v0, dt), v0
+        v_cmd = min(max(v_next + a_res * dt, 0.0), v_max)
+        # SUMO's own speed (at most the command's) below what this IDM and the command gave: SUMO knew more
+        capped = self._without_traci(vid) < self._predicted.get(vid, math.inf) - 1e-4
+        if not capped:
+            lane = self._lane_id(vid)
+            conflict = self._conflicts.get(lane)
+            if conflict is None:
+                conflict = self._conflicts[lane] = self._conflict_ahead(lane)
+            ahead, foes = conflict
+            capped = ahead < math.inf and (self.info.lanes[lane].length - self._lane_pos(vid) + ahead
+                                           < v * v / (2.0 * cf.decel) + v * (cf.tau + dt) + cf.min_gap)
+            if capped and not mode & 24:  # neither right of way nor red lights: only foes inside the junction
+                capped = not mode & 32 and any(map(self._lane_count, foes))
+        if capped == (vid in self._uncapped):
+            if capped:
+                self._uncapped.discard(vid)
+                self._k.vehicle.setSpeedMode(vid, mode)
+            else:
+                self._uncapped.add(vid)
+                self._k.vehicle.setSpeedMode(vid, mode & ~1)
+        if capped and a_res > 0.0:
+            self._predicted[vid] = v_next
+            return None
+        self._predicted[vid] = min(v_next, v_cmd)
+        return v_cmd
+
+    def _conflict_ahead(self, lane: str) -> tuple[float, tuple[str, ...]]:
+        """The nearest junction lane with foes along any continuation of ``lane``: m from the end of
+        ``lane`` to it (-inf if ``lane`` is one, inf if there is none within LOOKAHEAD) and its foe lanes."""
+        lanes = self.info.lanes
+
+        def foes_of(x: str) -> tuple[str, ...]:
+            if x not in self._foes:
+                self._foes[x] = tuple(self._k.lane.getInternalFoes(x)) if x.startswith(":") else ()
+            return self._foes[x]
+
+        if foes_of(lane):
+            return -math.inf, foes_of(lane)
+        best, reached, todo = (math.inf, ()), {lane: 0.0}, [lane]
+        while todo:
+            cur = todo.pop()
+            for nxt, via in lanes[cur].links:
+                node = via or nxt
+                if foes_of(node):
+                    best = min(best, (reached[cur], foes_of(node)))
+                    continue
+                d = reached[cur] + lanes[node].length
+                if d < min(best[0], LOOKAHEAD, reached.get(node, math.inf)):
+                    reached[node] = d
+                    todo.append(node)
+        return best
+
+    def _on_crash(self, vids: tuple[str, ...], now: float) -> None:
+        """Stop the vehicles of a collision where they are (SUMO's own collision stop does not hold a
+        vehicle whose speed a command or a fault sets, e.g. an aggressive driver)."""
+        veh = self._k.vehicle
+        for vid in vids:
+            if vid not in self._crashed:
+                self._crashed[vid] = now
+                veh.setSpeedMode(vid, 0)
+                veh.setSpeed(vid, 0.0)
+
+    def _remove_crashed(self, now: float) -> list[str]:
+        """Remove the crashed vehicles that have stood ``collision.stoptime`` s and are still there
+        (SUMO removes most itself; vehicles locked together on a junction it leaves standing)."""
+        done = [vid for vid, t in self._crashed.items() if now >= t + self._crash_stand - 1e-6]
+        for vid in done:
+            del self._crashed[vid]
+            self._k.vehicle.remove(vid, 3)  # REMOVE_VAPORIZED: not an arrival
+        return done
+
+    def _apply(self, commands: list[Command]) -> None:
+        veh = self._k.vehicle
+        for c in commands:
+            match c:
+                case SetSpeed(vid, speed):
+                    veh.setSpeed(vid, speed)
+                case BrakeTo(vid, speed, duration):
+                    veh.slowDown(vid, speed, duration)
+                case SetSpeedMode(vid, mode):
+                    veh.setSpeedMode(vid, mode)
+                case HoldSignal(tl, state):
+                    self._k.trafficlight.setRedYellowGreenState(tl, state)
+                case AddVehicle(vid, route, vtype, lane, speed):
+                    veh.add(vid, route, vtype, "now", lane, "base", f"{speed:g}")
+                case _:
+                    raise TypeError(f"not a kernel command: {c!r}")
+
+    # -- queries for fault targets ----------------------------------------------------------
+    def vehicle_type(self, vid: str) -> str:
+        """The vehicle's type id ("human", "human_lc", "cav")."""
+        return self._k.vehicle.getTypeID(vid)
+
+    def road(self, vid: str) -> str:
+        """The edge the vehicle is on (":..." inside a junction)."""
+        return self._k.vehicle.getRoadID(vid)
+
+    def allowed_speed(self, vid: str) -> float:
+        """The vehicle's allowed speed on its lane (m/s)."""
+        return self._k.vehicle.getAllowedSpeed(vid)
+
+    def _add_noise(self, sigma: float) -> None:
+        ids = self._ids()
+        speeds = np.fromiter(map(self._speed, ids), float, len(ids))
+        noisy = np.maximum(speeds + self._noise.normal(0.0, sigma, len(ids)) * self._dt, 0.0)
+        set_speed = self._set_previous_speed
+        for vid, v in zip(ids, noisy.tolist()):
+            set_speed(vid, v)
+
+    def _on_depart(self, ids: tuple[str, ...]) -> None:
+        veh = self._k.vehicle
+        for vid in ids:
+            vtype = veh.getTypeID(vid)
+            speed_mode, lc_mode = self._modes.get(vtype, (31, 1621))
+            veh.setSpeedMode(vid, speed_mode)
+            veh.setLaneChangeMode(vid, lc_mode)
+            if vtype == "cav":
+                self._cavs[vid] = None
+
+    def _snapshot(self, departed, arrived, collisions, removed=()) -> Snapshot:
+        k = self._k
+        ids = self._ids()
+        speed_fn = self._speed
+        speed = np.fromiter(map(speed_fn, ids), float, len(ids))
+        if self._cavs:
+            present = set(ids)
+            for vid in [v for v in self._cavs if v not in present]:
+                del self._cavs[vid]
+        cav_ids = tuple(self._cavs)
+        n = len(cav_ids)
+        c_speed, c_pos = np.empty(n), np.empty(n)
+        l_speed, l_gap = np.zeros(n), np.full(n, np.inf)
+        f_speed, f_gap = np.zeros(n), np.full(n, np.inf)
+        lanes, leaders, followers = [], [], []
+        for i, vid in enumerate(cav_ids):
+            c_speed[i] = speed_fn(vid)
+            c_pos[i] = self._lane_pos(vid)
+            lanes.append(self._lane_id(vid))
+            lead, gap = self._leader(vid, LOOKAHEAD)
+            leaders.append(lead)
+            if lead:
+                l_speed[i], l_gap[i] = speed_fn(lead), gap + self._min_gap(vid)
+            fol, gap = self._follower(vid, LOOKAHEAD)
+            followers.append(fol)
+            if fol:
+                f_speed[i], f_gap[i] = speed_fn(fol), gap + self._min_gap(fol)
+        lights = self.info.lights if self.info else ()
+        states = tuple(map(self._tl_state, lights))
+        edges = self._approach_edges
+        halt = np.fromiter(map(self._e_halting, edges), float, len(edges)).reshape(len(lights), 4)
+        aspeed = np.fromiter(map(self._e_speed, edges), float, len(edges)).reshape(len(lights), 4)
+        slow_ids = tuple(ids[i] for i in np.flatnonzero(speed < self._slow_speed))
+        return Snapshot(
+            k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
+            tuple(leaders), l_speed, l_gap, tuple(followers), f_speed, f_gap, states, halt, aspeed,
+            departed, arrived, collisions, max(self._expected() - len(ids), 0),
+            slow_ids, tuple(map(self._lane_id, slow_ids)), removed,
+        )
+
+    # -- on-demand reads (state(), render(), fault targets) ---------------------------------
+    def vehicles(self) -> dict[str, Any]:
+        """Per-vehicle lane, lane position (m), speed (m/s) and type, in ``ids`` order."""
+        veh = self._k.vehicle
+        ids = veh.getIDList()
+        return {
+            "ids": ids,
+            "lane": tuple(veh.getLaneID(v) for v in ids),
+            "pos": np.fromiter((veh.getLanePosition(v) for v in ids), float, len(ids)),
+            "speed": np.fromiter((veh.getSpeed(v) for v in ids), float, len(ids)),
+            "type": tuple(veh.getTypeID(v) for v in ids),
+        }
+
+    def positions(self) -> dict[str, Any]:
+        """Vehicle ids, x/y positions (m), speeds, types, and the light states (for rendering)."""
+        veh = self._k.vehicle
+        ids = veh.getIDList()
+        xy = np.array([veh.getPosition(v) for v in ids], float).reshape(-1, 2)
+        return {"ids": ids, "xy": xy, "speed": np.array([veh.getSpeed(v) for v in ids]),
+                "type": tuple(veh.getTypeID(v) for v in ids)}
+
+    def lane_shapes(self) -> dict[str, list[tuple[float, float]]]:
+        """The polyline of every lane (m), for rendering."""
+        return {lane: list(self._k.lane.getShape(lane)) for lane in self._k.lane.getIDList()}
+
+    def call(self, domain: str, method: str, *args: Any) -> Any:
+        """Run one libsumo function and return its result (used sparingly: one call each)."""
+        return getattr(getattr(self._k, domain), method)(*args)
+
+
+def _option(args: list[str], name: str, default: str) -> str:
+    """The value after ``name`` in a SUMO command line, else ``default``."""
+    return args[args.index(name) + 1] if name in args else default
+
+
+def write_edge_data_request(folder: str, begin: float, end: float) -> str:
+    """Write an additional file asking SUMO for per-edge emission and traffic totals over
+    [``begin``, ``end``) s into ``folder``; return its path."""
+    path = os.path.join(folder, "edgedata.add.xml")
+    common = f'begin="{begin:g}" end="{end:g}" period="{end - begin:g}" withInternal="true" excludeEmpty="true"'
+    with open(path, "w") as f:
+        f.write(
+            "<additional>\n"
+            f'  <edgeData id="emissions" type="emissions" file="{folder}/emissions.xml" {common}/>\n'
+            f'  <edgeData id="traffic" file="{folder}/traffic.xml" {common}/>\n'
+            "</additional>\n"
+        )
+    return path
+
+
+def _edges_in(path: str) -> list[ElementTree.Element]:
+    """The <edge> rows of a SUMO edge-data file that SUMO is still writing (root not closed)."""
+    if not os.path.exists(path):
+        return []
+    parser = ElementTree.XMLPullParser(events=("end",))
+    with open(path, "rb") as f:
+        parser.feed(f.read())
+    return [elem for _, elem in parser.read_events() if elem.tag == "edge"]
+
+
+class _Functions:
+    """Look up libsumo functions, preferring the raw SWIG ones (``_libsumo.vehicle_getSpeed``)."""
+
+    def __init__(self, libsumo: Any) -> None:
+        self._lib, self._raw = libsumo, getattr(libsumo, "_libsumo", None)
+
+    def __call__(self, domain: str, name: str, fallback: Any = None) -> Any:
+        raw = getattr(self._raw, f"{domain}_{name}", None)
+        return raw or fallback or getattr(getattr(self._lib, domain), name)
