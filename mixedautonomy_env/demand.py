@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+from mixedautonomy_env import families
 from mixedautonomy_env.config import ScenarioConfig, VehicleType
 from mixedautonomy_env.networks import BuiltNetwork, cache_key, cache_root
 
@@ -92,43 +93,22 @@ def _spread(n_total: int, n_cav: int) -> set[int]:
 def initial_vehicles(cfg: ScenarioConfig, net: BuiltNetwork) -> tuple[InitialVehicle, ...]:
     """Vehicles placed at reset, in insertion order.
 
-    Figure eight: evenly spaced around the loop (Flow's uniform placement), CAVs spread evenly.
-    Grid: one per entry edge in turn, 6 m from the start, then 10 m further back per round.
-    Merge and bottleneck: evenly spaced along the main route.
+    Where they stand is the family's ``place`` (figure eight: evenly around the loop; grid: one per
+    entry in turn; merge and bottleneck: evenly along the main route); CAVs are spread evenly.
     """
     n = cfg.demand.humans + cfg.demand.cavs
     if n == 0:
         return ()
     cav_index = _spread(n, cfg.demand.cavs)
     lengths = {e["id"]: float(e["length"]) for e in net.spec.edges}
-    spec = net.spec
+    family = families.get(net.spec.family)
     out, counts = [], {"human": 0, "cav": 0}
     for k in range(n):
         kind = "cav" if k in cav_index else "human"
-        if spec.loop:
-            edge, pos = _along(spec.loop, lengths, k * sum(lengths[e] for e in spec.loop) / n)
-            route = f"loop_{edge}"
-        elif spec.family == "grid":
-            names = sorted(spec.routes)
-            route = names[k % len(names)]
-            edge, pos = spec.routes[route][0], 6.0 + 10.0 * (k // len(names))
-        else:
-            main = spec.routes[spec.entries["main"]]
-            total = sum(lengths[e] for e in main)
-            edge, pos = _along(main, lengths, (k + 0.5) * total / n)
-            route = f"from_{edge}"
+        route, _, pos = family.place(net.spec, lengths, k, n)
         out.append(InitialVehicle(f"{kind}_init.{counts[kind]}", kind, route, round(pos, 2)))
         counts[kind] += 1
     return tuple(out)
-
-
-def _along(edges: tuple[str, ...], lengths: dict[str, float], x: float) -> tuple[str, float]:
-    """The (edge, position) at distance ``x`` along a sequence of edges, clear of edge ends."""
-    for e in edges:
-        if x < lengths[e]:
-            return e, min(max(x, 0.0), max(lengths[e] - 1.0, 0.0))
-        x -= lengths[e]
-    return edges[-1], lengths[edges[-1]] - 1.0
 
 
 def _attrs(**kw: object) -> str:

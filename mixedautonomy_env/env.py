@@ -33,6 +33,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec
 
+from mixedautonomy_env import families
 from mixedautonomy_env import observations as obs_mod
 from mixedautonomy_env.actions import ActionParser
 from mixedautonomy_env.config import (
@@ -45,6 +46,7 @@ from mixedautonomy_env.config import (
 )
 from mixedautonomy_env.demand import build_demand, vehicle_types
 from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
+from mixedautonomy_env.families import StateInputs
 from mixedautonomy_env.faults import Injection, Injectors
 from mixedautonomy_env.kernel import CarFollowing, NetworkInfo, Snapshot, StepRequest
 from mixedautonomy_env.lights import LightController, LightLayout, PhaseCommands, programme_commands
@@ -61,17 +63,7 @@ logger = logging.getLogger(__name__)
 
 def state_size(cfg: ScenarioConfig) -> int:
     """Length of ``state()`` for a scenario, from its config alone (Flow's layouts)."""
-    if cfg.family == "figure_eight":
-        return 2 * (cfg.demand.humans + cfg.demand.cavs)
-    if cfg.family == "merge":
-        return 5 * cfg.control.cav_slots
-    if cfg.family == "bottleneck":
-        wide, mid, narrow = cfg.network.lanes
-        per_edge = (wide, wide, wide, mid, narrow)
-        return 4 * sum(n * s for n, (_, s) in zip(per_edge, obs_mod.BOTTLENECK_SEGMENTS)) + 1
-    rows, cols = cfg.network.rows, cfg.network.cols
-    edges = 2 * rows * (cols + 1) + 2 * cols * (rows + 1)
-    return 3 * 4 * 2 * rows * cols + 2 * edges + 3 * rows * cols
+    return families.get(cfg.family).state_size(cfg)
 
 
 class MixedAutonomyEnv(ParallelEnv):
@@ -321,14 +313,8 @@ class MixedAutonomyEnv(ParallelEnv):
         """The family's centralized observation (Flow's layout), float32 in [0, 1]."""
         if self._snap is None:
             raise RuntimeError("state() needs a running episode; call reset() first")
-        family = self.config.family
-        if family == "merge":
-            return self._state_fn(self._snap, self._rows)
-        if family == "grid":
-            return self._state_fn(self._sim.vehicles(), self._lights)
-        if family == "bottleneck":
-            return self._state_fn(self._sim.vehicles(), self._outflow_state.vph())
-        return self._state_fn(self._sim.vehicles())
+        return self._state_fn(StateInputs(self._snap, self._rows, self._sim.vehicles, self._lights,
+                                          self._outflow_state.vph()))
 
     def render(self) -> np.ndarray | None:
         """A top-down RGB image (H, W, 3) uint8 of the current state when render_mode='rgb_array'; a red
@@ -409,20 +395,9 @@ class MixedAutonomyEnv(ParallelEnv):
         layout = LightLayout.from_links(spec.lights, info.light_links, spec.approaches)
         self._lights = LightController(layout, self.config.control.yellow_time)
         self._lane_feats = obs_mod.lane_features(info)
-        cfg, family = self.config, self.config.family
-        if family == "figure_eight":
-            offsets, length = obs_mod.loop_offsets(spec.loop, info)
-            ids = tuple(v.id for v in self._demand.initial)
-            self._state_fn = obs_mod.FigureEightState(ids, offsets, length, cfg.network.speed_limit)
-        elif family == "merge":
-            length = sum(lane.length for lane in info.lanes.values())
-            self._state_fn = obs_mod.MergeState(self._n_cav, length, cfg.network.speed_limit)
-        elif family == "bottleneck":
-            self._state_fn = obs_mod.BottleneckState.build(info)
-        else:
-            lengths = {lane.edge: lane.length for lane in info.lanes.values()}
-            approaches = tuple(spec.approaches[tl] for tl in spec.lights)
-            self._state_fn = obs_mod.GridState(approaches, info.edges, lengths)
+        cfg = self.config
+        initial = tuple(v.id for v in self._demand.initial)
+        self._state_fn = families.get(cfg.family).make_state(cfg, spec, info, initial)
         assert self._state_fn.size == self.state_space.shape[0], (self._state_fn.size, self.state_space)
         self._detectors = FaultDetectors(cfg.detectors, cfg.step_length, info)
 

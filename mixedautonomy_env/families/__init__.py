@@ -1,0 +1,35 @@
+"""One module per traffic family and their registry.
+
+Each family module owns what is particular to it - the network builder (netconvert input), the
+placement of the vehicles at reset and the centralized ``state()`` layout and size, with one call
+signature (:class:`StateInputs`) - and exposes it as ``FAMILY`` (see :class:`Family`). The env and the
+other modules ask the family object instead of branching on its name. A fifth family is one new
+module here, one geometry dataclass in ``config.py`` and a TOML file in ``configs/families/``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mixedautonomy_env.families import bottleneck, figure_eight, grid, merge
+from mixedautonomy_env.families.base import Family, State, StateInputs
+
+FAMILIES: dict[str, Family] = {f.FAMILY.name: f.FAMILY for f in (bottleneck, figure_eight, grid, merge)}
+
+__all__ = ["FAMILIES", "Family", "State", "StateInputs", "for_network", "get"]
+
+
+def get(name: str) -> Family:
+    """The family called ``name``."""
+    try:
+        return FAMILIES[name]
+    except KeyError:
+        raise ValueError(f"no family {name!r}; families are {', '.join(sorted(FAMILIES))}") from None
+
+
+def for_network(net: Any) -> Family:
+    """The family whose geometry config ``net`` is."""
+    for family in FAMILIES.values():
+        if isinstance(net, family.network):
+            return family
+    raise TypeError(f"no network builder for {type(net).__name__}")
