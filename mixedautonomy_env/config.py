@@ -288,6 +288,24 @@ class SumoOptions:
 
 
 @dataclass(frozen=True)
+class Episode:
+    """Where an episode starts and ends - for training: evaluation keeps the defaults (full episodes).
+
+    ``start = "before_fault"``: ``reset()`` runs the nominal part of the episode itself (no actions
+    apply before a window opens under the gate anyway) and hands over ``lead_time`` s before the first
+    scheduled fault, or when a window opens if that is earlier; ``"at_window"``: when the first window
+    opens. With nothing scheduled or detected it hands over at the last step. ``end = "after_recovery"``:
+    the episode truncates ``margin`` s after a recovery window closes (or at the horizon). Together
+    they make most collected steps recovery steps.
+    """
+
+    start: Literal["reset", "before_fault", "at_window"] = "reset"
+    lead_time: float = 10.0  # s before the first scheduled fault
+    end: Literal["horizon", "after_recovery"] = "horizon"
+    margin: float = 20.0  # s after a window closes
+
+
+@dataclass(frozen=True)
 class ScenarioConfig:
     """One registered scenario: everything needed to build and run its episodes."""
 
@@ -308,6 +326,7 @@ class ScenarioConfig:
     faults: tuple[FaultSpec, ...] = ()  # the default fault schedule; [] switches injection off
     detectors: Detectors = field(default_factory=Detectors)
     recovery: Recovery = field(default_factory=Recovery)
+    episode: Episode = field(default_factory=Episode)
     notes: str = ""  # where this scenario departs from the paper or Flow, and why
 
     @property
@@ -495,6 +514,9 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
          f"detectors.light_stuck_time ({d.light_stuck_time:g} s) must exceed control.max_green "
          f"({cfg.control.max_green:g} s): agents may hold a green that long (use max_green + yellow + a margin)"),
         (0 <= r.tolerance < 1, f"recovery.tolerance must be within [0, 1), got {r.tolerance:g}"),
+        (cfg.episode.lead_time >= 0 and cfg.episode.margin >= 0,
+         f"episode.lead_time and episode.margin must be >= 0 s, got {cfg.episode.lead_time:g} and "
+         f"{cfg.episode.margin:g}"),
         (cfg.reward.crash_weight >= 0 and cfg.reward.twin_gap_weight >= 0,
          "reward.crash_weight and reward.twin_gap_weight must be >= 0 (they are costs)"),
     ]

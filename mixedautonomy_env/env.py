@@ -195,7 +195,24 @@ class MixedAutonomyEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         rows = self._update_slots(snap)
         infos = {a: self._agent_info(a, rows, {}, self._actions == "always", ()) for a in self.agents}
-        return self._observe(snap, rows), infos
+        obs = self._observe(snap, rows)
+        if cfg.episode.start != "reset":
+            obs, infos = self._fast_forward()
+        return obs, infos
+
+    def _fast_forward(self) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Run nominal steps until a window opens or, with ``episode.start = "before_fault"``,
+        ``episode.lead_time`` s before the first scheduled fault (at the latest the last step); return
+        that step's obs and infos."""
+        cfg, dt = self.config, self.config.step_length
+        first = self._injectors.next_start() if cfg.episode.start == "before_fault" else None
+        hand_over = cfg.horizon - 1 if first is None else max(0, int((first - cfg.episode.lead_time) / dt))
+        obs, infos = self._observe(self._snap, self._rows), {}
+        while self._t < min(hand_over, cfg.horizon - 1) and not self._recovery.open:
+            obs, _, _, _, infos = self.step({})
+        if not infos:
+            infos = {a: self._agent_info(a, self._rows, {}, self._actions == "always", ()) for a in self.agents}
+        return obs, infos
 
     def step(self, actions: Mapping[str, Any]):
         """Apply one action per agent (missing agents keep nominal behaviour); advance one env step."""
@@ -254,7 +271,7 @@ class MixedAutonomyEnv(ParallelEnv):
     def _outputs(self, snap: Snapshot, rows: np.ndarray, reward: float, terms: dict[str, float],
                  under_control: bool, events: tuple[FaultEvent, ...]):
         """PettingZoo's five dicts; at the horizon the infos carry the episode summary."""
-        truncated = self._t >= self.config.horizon
+        truncated = self._t >= self.config.horizon or self._recovered_long_enough()
         obs = self._observe(snap, rows)
         rewards = dict.fromkeys(self.agents, reward)
         terminations = dict.fromkeys(self.agents, False)
@@ -282,6 +299,14 @@ class MixedAutonomyEnv(ParallelEnv):
         """This episode's fault-free twin (None where neither ``recovery.reference = "twin"`` nor
         ``reward.twin_gap_weight`` uses it)."""
         return self._recovery.twin
+
+    def _recovered_long_enough(self) -> bool:
+        """``episode.end = "after_recovery"``: ``margin`` s have passed since the last window closed."""
+        ep = self.config.episode
+        if ep.end != "after_recovery" or self._recovery.open or not self._recovery.windows:
+            return False
+        closed = self._recovery.windows[-1].closed
+        return closed is not None and self._t * self.config.step_length >= closed + ep.margin - 1e-9
 
     def _light_commands(self, under_control: bool, switch: np.ndarray, frozen: set[int], released: set[int]
                         ) -> tuple[dict[str, str], dict[str, str]]:

@@ -103,6 +103,10 @@ class Injectors:
                 pending.append((float(start), spec))
         self._pending = sorted(pending, key=lambda p: p[0])
 
+    def next_start(self) -> float | None:
+        """Episode time (s) of the next fault still to start, None if none is left."""
+        return self._pending[0][0] if self._pending else None
+
     def plan(self, t: float, snap: Snapshot, sim) -> Commands:
         """Commands for the step that starts at episode time ``t`` (s); ``sim`` answers the rare
         queries needed to pick a target (its lane, type, speed limit)."""
