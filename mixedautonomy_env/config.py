@@ -285,6 +285,9 @@ class SumoOptions:
     collision_action: Literal["remove", "teleport", "warn"] = "remove"
     collision_stoptime: float = 10.0  # s a crashed vehicle stands before `collision_action`
     time_to_teleport: float = -1.0  # s; -1 disables jam teleports (as in Flow)
+    # SUMO's emission totals (CO2, fuel: the co2_g_per_km and fuel_ml_per_km metrics) cost about a third
+    # of SUMO's step on the grid; training switches them off (the metrics are then None)
+    emissions: bool = True
 
 
 @dataclass(frozen=True)

@@ -173,7 +173,7 @@ class MixedAutonomyEnv(ParallelEnv):
         twin = self._fault_free_twin(sumo_seed, noise_seed) if self._use_twin else None
         self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(),
                                      cfg.sim_step, (self._episode_start, self._episode_end),
-                                     cfg.detectors.slow_speed, noise_seed, self._car_following)
+                                     cfg.detectors.slow_speed, noise_seed, self._car_following, cfg.sumo.emissions)
         if self._lights is None:
             self._setup_static(self._info)
         for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
@@ -391,7 +391,8 @@ class MixedAutonomyEnv(ParallelEnv):
             return twin
         cfg = self.config
         self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
-                        (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed)
+                        (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed,
+                        self._car_following, False)  # the twin needs no emission totals
         snap = self._sim.step(StepRequest(substeps=1))
         self._check_inserted(snap)
         for _ in range(cfg.warmup_steps):

@@ -266,6 +266,7 @@ class Kernel:
         self._foes: dict[str, tuple[str, ...]] = {}  # internal lane -> its foe lanes
         self._dt = 1.0
         self._tmp: str | None = None  # folder for SUMO's edge-data output
+        self._emissions = True  # emission totals requested at the last start
         # Hot-path getters bound once; libsumo's raw SWIG functions skip a Python wrapper frame.
         f = _Functions(libsumo)
         self._step_fn = f("simulation", "step", fallback=libsumo.simulationStep)
@@ -289,7 +290,8 @@ class Kernel:
     # -- lifecycle -------------------------------------------------------------------------
     def start(self, args: list[str], modes: dict[str, tuple[int, int]], approaches: dict[str, tuple[str, ...]],
               step_length: float, totals_window: tuple[float, float], slow_speed: float = 0.0,
-              noise_seed: int = 0, car_following: dict[str, CarFollowing] | None = None) -> NetworkInfo:
+              noise_seed: int = 0, car_following: dict[str, CarFollowing] | None = None,
+              emissions: bool = True) -> NetworkInfo:
         """Start (first call) or reload SUMO with ``args``; return the static network data.
 
         ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
@@ -303,8 +305,10 @@ class Kernel:
         ``car_following`` maps a vehicle type to its IDM parameters, used for
         :attr:`StepRequest.residual`; a type left out is read from SUMO on its first residual (with
         SUMO's default delta, 4). Pass it positionally through a :class:`WorkerSimulation`.
+        ``emissions=False`` asks SUMO for no emission totals (they cost about a third of SUMO's step
+        on the grid); :meth:`episode_totals` then has None for CO2 and fuel.
         """
-        args = [*args, "-a", self._edge_data_file(*totals_window)]
+        args = [*args, "-a", self._edge_data_file(*totals_window, emissions)]
         self._slow_speed = slow_speed
         self._noise = np.random.default_rng(noise_seed)
         if self._running:
@@ -324,17 +328,21 @@ class Kernel:
             self.info = self._read_network(tuple(approaches))
         return self.info
 
-    def _edge_data_file(self, begin: float, end: float) -> str:
+    def _edge_data_file(self, begin: float, end: float, emissions: bool) -> str:
         if self._tmp is None:
             self._tmp = tempfile.mkdtemp(prefix="mixedautonomy-")
-        return write_edge_data_request(self._tmp, begin, end)
+        self._emissions = emissions
+        return write_edge_data_request(self._tmp, begin, end, emissions)
 
-    def episode_totals(self) -> dict[str, float]:
-        """SUMO's own totals over the episode: CO2 and fuel (mg), vehicle-metres driven (m).
+    def episode_totals(self) -> dict[str, float | None]:
+        """SUMO's own totals over the episode: CO2 and fuel (mg; None when started without
+        emissions), vehicle-metres driven (m).
 
         SUMO writes them when the simulation reaches ``episode_end``; before that they are 0.
         """
-        totals = {"co2_mg": 0.0, "fuel_mg": 0.0, "distance_m": 0.0}
+        totals: dict[str, float | None] = {"co2_mg": 0.0, "fuel_mg": 0.0, "distance_m": 0.0}
+        if not self._emissions:
+            totals["co2_mg"] = totals["fuel_mg"] = None
         for edge in _edges_in(os.path.join(self._tmp or "", "emissions.xml")):
             totals["co2_mg"] += float(edge.get("CO2_abs", 0.0))
             totals["fuel_mg"] += float(edge.get("fuel_abs", 0.0))
@@ -690,18 +698,16 @@ def _option(args: list[str], name: str, default: str) -> str:
     return args[args.index(name) + 1] if name in args else default
 
 
-def write_edge_data_request(folder: str, begin: float, end: float) -> str:
-    """Write an additional file asking SUMO for per-edge emission and traffic totals over
-    [``begin``, ``end``) s into ``folder``; return its path."""
+def write_edge_data_request(folder: str, begin: float, end: float, emissions: bool = True) -> str:
+    """Write an additional file asking SUMO for per-edge traffic totals (and, with ``emissions``,
+    emission totals) over [``begin``, ``end``) s into ``folder``; return its path."""
     path = os.path.join(folder, "edgedata.add.xml")
     common = f'begin="{begin:g}" end="{end:g}" period="{end - begin:g}" withInternal="true" excludeEmpty="true"'
+    rows = [f'  <edgeData id="traffic" file="{folder}/traffic.xml" {common}/>\n']
+    if emissions:
+        rows.insert(0, f'  <edgeData id="emissions" type="emissions" file="{folder}/emissions.xml" {common}/>\n')
     with open(path, "w") as f:
-        f.write(
-            "<additional>\n"
-            f'  <edgeData id="emissions" type="emissions" file="{folder}/emissions.xml" {common}/>\n'
-            f'  <edgeData id="traffic" file="{folder}/traffic.xml" {common}/>\n'
-            "</additional>\n"
-        )
+        f.write("<additional>\n" + "".join(rows) + "</additional>\n")
     return path
 
 

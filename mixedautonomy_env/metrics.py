@@ -106,8 +106,9 @@ class EpisodeMetrics:
             "mean_speed_kmh": 3.6 * mean if mean is not None else None,
             "episode_return": self.ret,
             **recovery,
-            "co2_g_per_km": totals["co2_mg"] / 1000.0 / km if km > 0 else None,
-            "fuel_ml_per_km": totals["fuel_mg"] / self._fuel_density / km if km > 0 else None,
+            "co2_g_per_km": totals["co2_mg"] / 1000.0 / km if km > 0 and totals["co2_mg"] is not None else None,
+            "fuel_ml_per_km": (totals["fuel_mg"] / self._fuel_density / km
+                               if km > 0 and totals["fuel_mg"] is not None else None),
             "speed_cv": math.sqrt(max(var, 0.0)) / mean if mean and var is not None else None,
             "twin_speed_gap_kmh": 3.6 * self._gap_sum / self._gap_steps if self._gap_steps else None,
             "departed": self.departed,

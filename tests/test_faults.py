@@ -242,3 +242,17 @@ def test_crashed_vehicles_leave_within_collision_stoptime(sid, overrides, make_e
                     assert speed == 0.0, f"crashed {vid} moves at {speed} m/s"
     assert crashed, "the schedule should have caused a crash"
     assert removed == {v for v, t in crashed.items() if t + stand <= snap.time + 1e-6}
+
+
+def test_emissions_off_leaves_the_trajectory_and_gives_no_co2(make_env):
+    """sumo.emissions = false (training) skips SUMO's emission totals: same traffic, CO2/fuel None."""
+    summaries = []
+    for emissions in (True, False):
+        env = make_env("merge_0", horizon=120, sumo={"emissions": emissions})
+        run(env, seed=2)
+        summaries.append(env.last_episode)
+        env.close()
+    on, off = summaries
+    assert on["co2_g_per_km"] > 0 and off["co2_g_per_km"] is None and off["fuel_ml_per_km"] is None
+    assert {k: v for k, v in on.items() if k not in ("co2_g_per_km", "fuel_ml_per_km")} == \
+        {k: v for k, v in off.items() if k not in ("co2_g_per_km", "fuel_ml_per_km")}
