@@ -194,7 +194,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._mean_speed = float(snap.speed.mean()) if len(snap.speed) else 0.0
         self.agents = list(self.possible_agents)
         rows = self._update_slots(snap)
-        infos = {a: self._agent_info(a, rows, {}, self._actions == "always", ()) for a in self.agents}
+        infos = self._infos(rows, {}, self._actions == "always", ())
         obs = self._observe(snap, rows)
         if cfg.episode.start != "reset":
             obs, infos = self._fast_forward()
@@ -211,7 +211,7 @@ class MixedAutonomyEnv(ParallelEnv):
         while self._t < min(hand_over, cfg.horizon - 1) and not self._recovery.open:
             obs, _, _, _, infos = self.step({})
         if not infos:
-            infos = {a: self._agent_info(a, self._rows, {}, self._actions == "always", ()) for a in self.agents}
+            infos = self._infos(self._rows, {}, self._actions == "always", ())
         return obs, infos
 
     def step(self, actions: Mapping[str, Any]):
@@ -233,7 +233,9 @@ class MixedAutonomyEnv(ParallelEnv):
         cfg, dt = self.config, self.config.step_length
         faults = self._injectors.plan(self._t * dt, self._snap, self._sim)
         accel = {v: a for v, a in accel.items() if v not in faults.blocked} if under_control else {}
-        if self._programme:
+        if not self._n_tl:
+            light_states, light_programs, timing = {}, {}, PhaseCommands({}, ())
+        elif self._programme:
             light_states, light_programs = {}, {self._lights.layout.ids[i]: "0" for i in faults.released}
             timing = programme_commands(light if under_control else np.zeros(self._n_tl, np.int64), self._lights,
                                         faults.frozen, cfg.control.min_green, cfg.control.max_green, dt)
@@ -276,7 +278,7 @@ class MixedAutonomyEnv(ParallelEnv):
         rewards = dict.fromkeys(self.agents, reward)
         terminations = dict.fromkeys(self.agents, False)
         truncations = dict.fromkeys(self.agents, truncated)
-        infos = {a: self._agent_info(a, rows, terms, under_control, events) for a in self.agents}
+        infos = self._infos(rows, terms, under_control, events)
         if truncated:
             self.last_episode = self._episode_summary()
             for info in infos.values():
@@ -474,13 +476,14 @@ class MixedAutonomyEnv(ParallelEnv):
         return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,
                            self._entry_lanes, speeds, gaps, crashes, twin_gap)
 
-    def _agent_info(self, agent: str, rows: np.ndarray, terms: dict[str, float], under_control: bool,
-                    events: tuple[FaultEvent, ...]) -> dict[str, Any]:
-        present = True
-        if agent.startswith("cav"):
-            present = bool(rows[int(agent[4:])] >= 0)
-        return {"present": present, "fault_active": self._recovery.open, "under_control": under_control,
-                "faults": events, "reward_terms": dict(terms)}
+    def _infos(self, rows: np.ndarray, terms: dict[str, float], under_control: bool,
+               events: tuple[FaultEvent, ...]) -> dict[str, dict[str, Any]]:
+        """Every agent's info dict; lights are always present. ``faults`` and ``reward_terms`` are the
+        step's (shared by all agents, like the team reward)."""
+        active = self._recovery.open
+        present = (rows >= 0).tolist() + [True] * self._n_tl
+        return {a: {"present": p, "fault_active": active, "under_control": under_control, "faults": events,
+                    "reward_terms": terms} for a, p in zip(self.possible_agents, present)}
 
 
 TWIN_CACHE = 256  # fault-free twins kept per env (one per SUMO seed; ~16 kB each at 1000 steps)

@@ -319,6 +319,7 @@ class Kernel:
         self._modes, self._dt = dict(modes), step_length
         self._approach_edges = tuple(edge for approach in approaches.values() for edge in approach)  # 4 per light
         self._cavs = {}
+        self._gaps: dict[str, float] = {}  # vehicle -> minGap (m)
         self._crashed = {}
         self._car_following = {vtype: CarFollowing(*cf) for vtype, cf in (car_following or {}).items()}
         self._commanded, self._uncapped, self._predicted = {}, set(), {}
@@ -638,6 +639,7 @@ class Kernel:
         l_speed, l_gap = np.zeros(n), np.full(n, np.inf)
         f_speed, f_gap = np.zeros(n), np.full(n, np.inf)
         lanes, leaders, followers = [], [], []
+        min_gap = self._min_gap_of
         for i, vid in enumerate(cav_ids):
             c_speed[i] = speed_fn(vid)
             c_pos[i] = self._lane_pos(vid)
@@ -645,11 +647,11 @@ class Kernel:
             lead, gap = self._leader(vid, LOOKAHEAD)
             leaders.append(lead)
             if lead:
-                l_speed[i], l_gap[i] = speed_fn(lead), gap + self._min_gap(vid)
+                l_speed[i], l_gap[i] = speed_fn(lead), gap + min_gap(vid)
             fol, gap = self._follower(vid, LOOKAHEAD)
             followers.append(fol)
             if fol:
-                f_speed[i], f_gap[i] = speed_fn(fol), gap + self._min_gap(fol)
+                f_speed[i], f_gap[i] = speed_fn(fol), gap + min_gap(fol)
         lights = self.info.lights if self.info else ()
         states = tuple(map(self._tl_state, lights))
         edges = self._approach_edges
@@ -662,6 +664,13 @@ class Kernel:
             departed, arrived, collisions, max(self._expected() - len(ids), 0),
             slow_ids, tuple(map(self._lane_id, slow_ids)), removed,
         )
+
+    def _min_gap_of(self, vid: str) -> float:
+        """A vehicle's minGap (m), read once per vehicle and episode (it never changes)."""
+        gap = self._gaps.get(vid)
+        if gap is None:
+            gap = self._gaps[vid] = self._min_gap(vid)
+        return gap
 
     # -- on-demand reads (state(), render(), fault targets) ---------------------------------
     def vehicles(self) -> dict[str, Any]:
