@@ -185,7 +185,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._lights_held = self._actions == "always" and not self._programme
         first = StepRequest(light_states=self._lights.initial_states() if self._lights_held else {}, substeps=1)
         snap = self._sim.step(first)
-        self._check_inserted(snap)
+        self._check_inserted(snap.departed)
         self._lights.observe(snap.light_state, cfg.sim_step, reset=True)
         self._count_arrivals(snap)
         for _ in range(cfg.warmup_steps):
@@ -395,17 +395,8 @@ class MixedAutonomyEnv(ParallelEnv):
         self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
                         (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed,
                         self._car_following, False)  # the twin needs no emission totals
-        snap = self._sim.step(StepRequest(substeps=1))
-        self._check_inserted(snap)
-        for _ in range(cfg.warmup_steps):
-            snap = self._sim.step(StepRequest(substeps=cfg.sims_per_step))
-        mean = float(snap.speed.mean()) if len(snap.speed) else 0.0  # as step() tracks _mean_speed
-        speed, arrivals = np.empty(cfg.horizon), np.empty(cfg.horizon, np.int64)
-        for k in range(cfg.horizon):
-            snap = self._sim.step(StepRequest(substeps=cfg.sims_per_step))
-            if len(snap.speed):
-                mean = float(snap.speed.mean())
-            speed[k], arrivals[k] = mean, len(snap.arrived)
+        departed, speed, arrivals = self._sim.run_nominal(cfg.warmup_steps, cfg.horizon, cfg.sims_per_step)
+        self._check_inserted(departed)
         speed.flags.writeable = arrivals.flags.writeable = False
         twin = Twin(speed, arrivals)
         if len(self._twins) >= TWIN_CACHE:
@@ -441,9 +432,9 @@ class MixedAutonomyEnv(ParallelEnv):
         self._outflow.add(len(snap.arrived))
         self._outflow_state.add(len(snap.arrived))
 
-    def _check_inserted(self, snap: Snapshot) -> None:
+    def _check_inserted(self, departed: tuple[str, ...]) -> None:
         expected = [v.id for v in self._demand.initial]
-        missing = sorted(set(expected) - set(snap.departed))
+        missing = sorted(set(expected) - set(departed))
         if missing:
             raise RuntimeError(
                 f"{self.config.id}: {len(missing)} of {len(expected)} initial vehicles could not be "

@@ -207,6 +207,7 @@ class StepRequest:
     commands: list[Command] = field(default_factory=list)
     noise_sigma: float = 0.0  # m/s^2, Gaussian noise on every vehicle's applied acceleration
     substeps: int = 1
+    lean: bool = False  # return a snapshot with only time, vehicle ids/speeds and the event lists
 
 
 @dataclass
@@ -442,7 +443,41 @@ class Kernel:
                 removed.extend(self._remove_crashed(k.simulation.getTime()))
             if req.noise_sigma > 0:
                 self._add_noise(req.noise_sigma)
+        if req.lean:
+            return self._lean_snapshot(tuple(departed), tuple(arrived), tuple(collisions), tuple(removed))
         return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions), tuple(removed))
+
+    def run_nominal(self, warmup: int, horizon: int, substeps: int) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+        """A whole nominal episode after :meth:`start` (no commands, no faults), in one call: one
+        insertion step, ``warmup`` then ``horizon`` env steps of ``substeps`` SUMO steps. Returns the
+        vehicles inserted by the first step, the network mean speed after each of the ``horizon``
+        steps (m/s; the previous value while the network is empty) and the arrivals per step. The
+        same SUMO steps and departure/crash handling as :meth:`step`, with lean snapshots."""
+        first = self.step(StepRequest(substeps=1, lean=True))
+        snap = first
+        for _ in range(warmup):
+            snap = self.step(StepRequest(substeps=substeps, lean=True))
+        mean = float(snap.speed.mean()) if len(snap.speed) else 0.0
+        speed, arrivals = np.empty(horizon), np.empty(horizon, np.int64)
+        for k in range(horizon):
+            snap = self.step(StepRequest(substeps=substeps, lean=True))
+            if len(snap.speed):
+                mean = float(snap.speed.mean())
+            speed[k], arrivals[k] = mean, len(snap.arrived)
+        return first.departed, speed, arrivals
+
+    def _lean_snapshot(self, departed, arrived, collisions, removed) -> Snapshot:
+        """A snapshot with the vehicles' ids and speeds and the step's events; no CAV, light or slow
+        vehicle data (empty arrays)."""
+        ids = self._ids()
+        speed = np.fromiter(map(self._speed, ids), float, len(ids))
+        if self._cavs:
+            present = set(ids)
+            for vid in [v for v in self._cavs if v not in present]:
+                del self._cavs[vid]
+        e, n_tl = np.empty(0), len(self.info.lights) if self.info else 0
+        return Snapshot(self._k.simulation.getTime(), ids, speed, (), e, (), e, (), e, e, (), e, e, ("",) * n_tl,
+                        np.zeros((n_tl, 4)), np.zeros((n_tl, 4)), departed, arrived, collisions, 0, (), (), removed)
 
     def _release(self, residual: dict[str, float]) -> None:
         """Give the vehicles commanded last step but not in ``residual`` their configured speed mode."""
