@@ -61,10 +61,22 @@ def load_checkpoint(path: str | Path, *, algo: str | None = None, family: str | 
 
 def actor_from_checkpoint(state: dict[str, Any]) -> RecoveryActor:
     """The trained actor network (eval mode) of a loaded checkpoint."""
-    net = RecoveryActor(ModelConfig(**state["model"]))
     prefix = "module.0.module.net."  # ProbabilisticActor -> TensorDictModule(ActorParams) -> net
     weights = {k[len(prefix):]: v for k, v in state["actor"].items() if k.startswith(prefix)}
     if not weights:
         raise CheckpointError("the checkpoint holds no actor weights")
+    net = RecoveryActor(model_config(state["model"], weights))
     net.load_state_dict(weights)
     return net.eval()
+
+
+def model_config(saved: dict[str, Any], weights: dict[str, torch.Tensor] | None = None) -> ModelConfig:
+    """The :class:`ModelConfig` of a checkpoint: fields it lacks (older checkpoints) take their
+    defaults - ``light_actions`` read from the light head's weights when there are any - and fields
+    this version does not know are left out."""
+    known = {f.name for f in dataclasses.fields(ModelConfig)}
+    kwargs = {k: v for k, v in saved.items() if k in known}
+    head = (weights or {}).get("tl_head.2.weight")
+    if "light_actions" not in kwargs and head is not None:
+        kwargs["light_actions"] = int(head.shape[0])
+    return ModelConfig(**kwargs)

@@ -1,8 +1,58 @@
 """Training configuration: a frozen dataclass loaded from ``configs/train/<algo>.toml``.
 
-Defaults follow the paper's Table 2 (GAE lambda 0.9, clip 0.3, entropy 0.01, 10 SGD epochs,
-learning rate 5e-4, minibatch 64, Adam). The table gives no discount for the recovery policy; we use
-0.99 (the 0.5 in section IV-C is for pre-training the CAV driving policies).
+The paper's Table 2 (GAE lambda 0.9, clip 0.3, entropy 0.01, 10 SGD epochs, minibatch 64, Adam at
+5e-4) is where we started; on this problem it was unstable (issue 10: the entropy bonus drove the
+CAV head to uniform noise, ~140 gradient steps per 1500-frame batch overshot the policy by KL up to
+0.17, and gamma 0.99 / lambda 0.9 at 0.1 s steps looked about 1 s ahead while a recovery window
+lasts 14-170 s). The defaults now are a PPO that starts at nominal and stays near it unless the
+advantages say otherwise:
+
+* **Start at nominal** (``init_spread``, ``init_follow``): the CAV head's location output starts at
+  exactly 0 (last-layer weights and bias zeroed), so the deterministic action - tanh of the location,
+  the TanhNormal's median - is a residual of exactly 0.0 m/s^2, which the env reads as "no command"
+  (SUMO's IDM, bit for bit as no recovery); its spread starts at ``init_spread`` 0.3 m/s^2 (the
+  scale bias; scale weights zeroed). The light head starts with zero last-layer weights and the bias
+  (log(p (K-1) / (1-p)), 0, 0): p(follow the programme) = ``init_follow`` in every state, so its
+  argmax - the evaluation's rule - is FOLLOW, the nominal programme.
+* **Per-head entropy** (``entropy_cav``, ``entropy_tl``): each multiplies the joint entropy of its
+  head (the sum over its present agents); 0 for the continuous CAV head (a bonus there only widens
+  the noise: the old 0.01 took 7 CAVs to 12.37 of a possible 12.54 nats), 0.01 for the lights.
+* **Trust region**: clip 0.2, ``epochs`` 4 of minibatches of 256, and KL early stopping - the actor
+  stops for the rest of the batch once the approximate KL to the collecting policy (k3 estimator,
+  mean over the minibatch: E[r - 1 - log r]) exceeds ``kl_target`` 0.02 before a step. The actor's
+  learning rate starts at ``lr`` 1e-4 and adapts by the KL (``lr_adapt``: / 1.5 after a batch that
+  hit the target, x 1.5 after one that ended below half of it, within [1e-5, 1e-3]): one Adam step
+  moves the narrow CAV TanhNormal (spread 0.3 m/s^2 on a +-3 range) much further in KL than the
+  lights' categorical, so one fixed rate either stops the figure eight after one step per batch (3e-4:
+  KL 0.025-0.05 per step) or leaves the grid's lights nearly still (1e-4: KL 0.002 per batch).
+* **Separate actor and critic** (their networks share no parameters): one Adam with a group each
+  (actor ``lr``, ``critic_lr`` 1e-3, eps 1e-5), gradients clipped per network at ``max_grad_norm``
+  15 / ``critic_max_grad_norm`` 10, so that only outliers are clipped (pre-clip norms are logged;
+  at the start the actor's are 1-16, median ~6, on the figure eight - the log-probability gradient
+  grows as 1 / spread - and 0.2-1.0 on the grid).
+* **Advantages** normalised per minibatch (over the steps the actor trains on); **values**
+  normalised PopArt-style (running mean and std of the value targets, each batch weighing
+  ``value_norm_decay`` 0.3; from the second batch on the last critic layer is rescaled so its outputs
+  are preserved - rescaling the untrained critic's outputs on the first would shrink its last layer
+  and stall it on the mean for ~200 steps); optional value clip ``value_clip`` (0 = off).
+* **Which steps**: GAE runs over whole trajectories; the critic is fit on every step (controlled or
+  not: it bootstraps through both), the actor only on the steps whose actions were applied (under
+  recovery control, ``recovery_steps_only``).
+* **Discounts in seconds** (``horizon_s`` per family): gamma = 1 - step / H and the GAE horizon is
+  half of it, gamma x lambda = 1 - 2 step / H, so every family looks the same time ahead whatever its
+  step length. ``gamma`` / ``lmbda`` in a TOML override the derived values.
+
+  =============  ======  ====  =======  =======  ===========================================
+  family         step s  H s   gamma    lambda   median window (no recovery, seeds 1000-1049)
+  =============  ======  ====  =======  =======  ===========================================
+  figure_eight   0.1     20    0.995    0.9950   14 s
+  merge          1.0     30    0.9667   0.9655   105 s
+  bottleneck     0.5     30    0.9833   0.9831   (not measured)
+  grid           1.0     40    0.975    0.9744   166 s
+  =============  ======  ====  =======  =======  ===========================================
+
+  H is about the time an action's effect takes to play out, capped for variance: a figure-eight
+  window is ~14 s; on the grid a light decision plays out over one green (38 s) and its yellow.
 """
 
 from __future__ import annotations
@@ -20,27 +70,59 @@ ALGOS = ("ppo-attn", "ppo")
 
 
 @dataclass(frozen=True)
+class Horizons:
+    """The effective discount horizon in seconds per family (gamma = 1 - step / H)."""
+
+    figure_eight: float = 20.0
+    merge: float = 30.0
+    bottleneck: float = 30.0
+    grid: float = 40.0
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """One training run's settings (frames are env steps)."""
 
     algo: Literal["ppo-attn", "ppo"]
     frames: int = 187_500  # total env steps collected (Table 2: horizon x 250 episodes; merge: 750 x 250)
-    frames_per_batch: int = 1500
-    epochs: int = 10  # SGD passes per batch (Table 2's num_sgd_iter)
-    minibatch: int = 64  # Table 2's batch size
-    lr: float = 5e-4
-    gamma: float = 0.99
-    lmbda: float = 0.9
-    clip_epsilon: float = 0.3
-    entropy_coeff: float = 0.01
-    critic_coeff: float = 1.0
-    max_grad_norm: float = 1.0
+    frames_per_batch: int = 3000  # 4 figure-eight episodes, ~540 controlled steps
+    epochs: int = 4  # SGD passes per batch (at most: KL early stopping may end the actor's sooner)
+    minibatch: int = 256  # steps per gradient step (actor: controlled steps; critic: all steps)
+    lr: float = 1e-4  # actor, at the start (lr_adapt moves it by the KL)
+    lr_adapt: bool = True  # actor lr / 1.5 after a batch that hit kl_target, x 1.5 after one below half of it
+    lr_min: float = 1e-5
+    lr_max: float = 1e-3
+    critic_lr: float = 1e-3
+    adam_eps: float = 1e-5
+    gamma: float | None = None  # None: derived from horizon_s and the step length
+    lmbda: float | None = None  # None: gamma x lambda = 1 - 2 step / H (GAE looks half as far)
+    horizon_s: Horizons = field(default_factory=Horizons)
+    clip_epsilon: float = 0.2
+    kl_target: float = 0.02  # the actor stops for the batch once the approximate KL exceeds this (0: never)
+    entropy_cav: float = 0.0  # entropy coefficient of the CAV head (joint entropy of its agents)
+    entropy_tl: float = 0.01  # ... of the light head
+    max_grad_norm: float = 15.0  # actor gradient clip (0: none)
+    critic_max_grad_norm: float = 10.0  # (0: none)
+    value_clip: float = 0.0  # PPO value clip in normalised units (0: off)
+    value_norm_decay: float = 0.3  # weight of each batch in the running return statistics
+    init_spread: float = 0.3  # m/s^2: initial spread of the CAV residual (TanhNormal scale x half range)
+    init_follow: float = 0.8  # initial probability of FOLLOW (light action 0) in every state
     act_only_on_faults: bool = True  # the env's gate: actions apply only inside recovery windows
-    recovery_steps_only: bool = True  # updates use only the steps under recovery control
+    recovery_steps_only: bool = True  # the actor trains on the steps under recovery control only
     checkpoint_every: int = 5  # batches between checkpoints
     eval_episodes: int = 5  # final evaluation episodes
     eval_seed: int = 10_000  # their first seed
     model: ModelConfig = field(default_factory=ModelConfig)
+
+
+def discounts(cfg: TrainConfig, family: str, step_length: float) -> tuple[float, float]:
+    """(gamma, lambda) of a run: the config's if set, else from the family's horizon in seconds."""
+    horizon = getattr(cfg.horizon_s, family)
+    if horizon <= 2 * step_length:
+        raise ConfigError(f"horizon_s.{family} must exceed two steps ({2 * step_length:g} s), got {horizon:g}")
+    gamma = cfg.gamma if cfg.gamma is not None else 1.0 - step_length / horizon
+    lmbda = cfg.lmbda if cfg.lmbda is not None else min(1.0, (1.0 - 2.0 * step_length / horizon) / gamma)
+    return gamma, lmbda
 
 
 def load_train_config(algo: str, path: str | Path | None = None, overrides: dict[str, Any] | None = None
@@ -65,8 +147,15 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
     for name in ("frames", "frames_per_batch", "epochs", "minibatch", "checkpoint_every"):
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(cfg, name)}")
-    if not 0 < cfg.gamma <= 1 or not 0 <= cfg.lmbda <= 1 or cfg.lr <= 0:
-        raise ConfigError("gamma must be in (0, 1], lmbda in [0, 1] and lr > 0")
+    if cfg.gamma is not None and not 0 < cfg.gamma <= 1 or cfg.lmbda is not None and not 0 <= cfg.lmbda <= 1:
+        raise ConfigError("gamma must be in (0, 1] and lmbda in [0, 1]")
+    if not 0 < cfg.lr_min <= cfg.lr <= cfg.lr_max or cfg.critic_lr <= 0:
+        raise ConfigError("need 0 < lr_min <= lr <= lr_max and critic_lr > 0")
+    for name in ("kl_target", "entropy_cav", "entropy_tl", "value_clip", "max_grad_norm", "critic_max_grad_norm"):
+        if getattr(cfg, name) < 0:
+            raise ConfigError(f"{name} must be >= 0, got {getattr(cfg, name)}")
+    if not 0 < cfg.value_norm_decay <= 1 or cfg.init_spread <= 0 or not 0 < cfg.init_follow < 1:
+        raise ConfigError("value_norm_decay must be in (0, 1], init_spread > 0 and init_follow in (0, 1)")
     return cfg
 
 

@@ -5,7 +5,10 @@
 The program maps padded observations to deterministic actions::
 
     program = torch.export.load("policy.pt2").module()
-    accel, switch = program(cav_obs, tl_obs)   # [B, Nc, 9], [B, Nt, 11] -> [B, Nc] m/s^2, [B, Nt] 0/1
+    accel, switch = program(cav_obs, tl_obs)   # [B, Nc, 9], [B, Nt, 11] -> [B, Nc] m/s^2, [B, Nt] int64
+
+``accel`` is the CAV residual (exactly 0.0 for a policy at nominal), ``switch`` the light action
+(0 follow / 1 extend / 2 end green; 0 keep / 1 switch for ``light_action = "switch"``).
 
 Batch size and agent counts are dynamic (at least 2 agents per kind: pad with zero rows, which are
 read as empty CAV slots). ``meta.json`` inside the file holds the algo, family, action bounds and

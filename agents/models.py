@@ -6,13 +6,16 @@ over the tokens (dense -> memory -> Q/K/V attention with a key padding mask for 
 a learned memory token that is never masked -> residual + LayerNorm -> feed-forward -> residual +
 LayerNorm); ``ppo`` (the baseline) is the same network with the attention block removed: the same
 per-agent layers with shared weights and nothing shared across agents. Heads: CAV acceleration
-(TanhNormal location and scale), light keep/switch (logits), and a centralized value from the
-pooled tokens (the memory token for attention, the mean over present tokens for the baseline).
+(TanhNormal location and scale), light action (logits: follow / extend / end green, or keep /
+switch), and a centralized value from the pooled tokens (the memory token for attention, the mean
+over present tokens for the baseline).
 Nothing depends on the number of agents, so one network runs on every variant of a family.
+:meth:`RecoveryActor.init_nominal` makes a fresh actor's deterministic actions exactly nominal.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -20,6 +23,7 @@ from torch import nn
 
 KINDS = ("cav", "tl")
 FEATURES = {"cav": 9, "tl": 11}  # mixedautonomy_env.observations.CAV_FEATURES / LIGHT_FEATURES
+MIN_SCALE = 1e-3  # floor of the CAV head's (pre-tanh) scale
 
 
 @dataclass(frozen=True)
@@ -117,11 +121,27 @@ class RecoveryActor(nn.Module):
         self.cav_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, 2))
         self.tl_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, cfg.light_actions))
 
+    @torch.no_grad()
+    def init_nominal(self, scale: float, follow: float) -> None:
+        """Start at nominal: the CAV location output exactly 0 in every state (its last-layer weights
+        and bias zeroed, so tanh(loc) - the deterministic action - is a residual of exactly 0.0), the
+        pre-tanh scale ``scale`` in every state (scale weights zeroed, bias softplus^-1), and light
+        logits (b, 0, ..., 0) in every state with b = log(follow (K-1) / (1 - follow)), so
+        p(action 0) = ``follow`` (0 is FOLLOW the programme; "keep" with ``light_actions`` 2)."""
+        cav, tl = self.cav_head[-1], self.tl_head[-1]
+        cav.weight.zero_()
+        cav.bias[0] = 0.0
+        cav.bias[1] = math.log(math.expm1(max(scale - MIN_SCALE, 1e-6)))  # softplus^-1
+        tl.weight.zero_()
+        tl.bias.zero_()
+        k = tl.out_features
+        tl.bias[0] = math.log(follow * (k - 1) / (1.0 - follow))
+
     def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor):
         """(cav loc [B, Nc, 1], cav scale [B, Nc, 1], light logits [B, Nt, light_actions])."""
         cav, tl, _ = self.encoder(cav_obs, tl_obs)
         loc, raw_scale = self.cav_head(cav).chunk(2, dim=-1)
-        scale = nn.functional.softplus(raw_scale) + 1e-3
+        scale = nn.functional.softplus(raw_scale) + MIN_SCALE
         return loc, scale, self.tl_head(tl)
 
 

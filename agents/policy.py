@@ -3,8 +3,14 @@
 In TorchRL the controller is one centralized policy over all agents: its log-probability is the sum
 over present agents (CAV slots that hold a vehicle, all lights) of each agent's log-probability, so
 PPO's ratio and entropy cover the joint action and empty slots contribute nothing. Groups follow
-TorchRL's ``PettingZooWrapper``: ``cav`` (actions [.., Nc, 1], m/s^2) and ``tl`` (actions [.., Nt],
-0 keep / 1 switch).
+TorchRL's ``PettingZooWrapper``: ``cav`` (actions [.., Nc, 1], residual m/s^2) and ``tl`` (actions
+[.., Nt]: 0 follow / 1 extend / 2 end green, or 0 keep / 1 switch with ``light_action = "switch"``).
+
+Deterministic actions (evaluation, export): a CAV's is tanh of its location mapped onto the bounds -
+the TanhNormal's median - and a light's is the argmax of its logits. A fresh actor
+(:func:`build_modules` with ``init_spread``) has location exactly 0 and argmax 0, so with the
+symmetric bounds every family has (low = -high) its deterministic actions are exactly 0.0 m/s^2 and
+FOLLOW: the nominal behaviour, bit for bit.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ class SlotTanhNormal(TanhNormal):
 
 
 class SlotCategorical(Categorical):
-    """Keep/switch per light, with a presence mask like :class:`SlotTanhNormal`."""
+    """A light's action (follow / extend / end green, or keep / switch), masked like :class:`SlotTanhNormal`."""
 
     def __init__(self, logits, present):
         super().__init__(logits=logits)
@@ -98,13 +104,51 @@ class ActorParams(_GroupNet):
 
 
 class CriticValue(_GroupNet):
+    """The critic in return units: the network predicts normalised values, ``value * std + mean``.
+
+    ``mean``/``std`` are running statistics of the value targets (:meth:`update_stats`; from the
+    second batch on PopArt's "preserve outputs": the last layer is rescaled so the returned values do
+    not jump). Only training uses the critic; evaluation and export read the actor alone.
+    """
+
+    def __init__(self, net: nn.Module, groups: tuple[str, ...]) -> None:
+        super().__init__(net, groups)
+        self.register_buffer("mean", torch.zeros(()))
+        self.register_buffer("std", torch.ones(()))
+        self.register_buffer("seen", torch.zeros((), dtype=torch.bool))
+
     def forward(self, *obs: torch.Tensor):
         cav, tl, lead = self.inputs(*obs)
-        return self.net(cav, tl).reshape(*lead, 1)
+        return self.net(cav, tl).reshape(*lead, 1) * self.std + self.mean
+
+    def normalize(self, value: torch.Tensor) -> torch.Tensor:
+        return (value - self.mean) / self.std
+
+    @torch.no_grad()
+    def update_stats(self, targets: torch.Tensor, decay: float) -> None:
+        """Blend the targets' mean and std into the running ones (the first batch sets them)."""
+        targets = targets.detach().float()
+        mean, sq = targets.mean(), targets.pow(2).mean()
+        if bool(self.seen):
+            mean = (1 - decay) * self.mean + decay * mean
+            sq = (1 - decay) * (self.std.pow(2) + self.mean.pow(2)) + decay * sq
+        std = (sq - mean.pow(2)).clamp(min=1e-4).sqrt()
+        if bool(self.seen):  # the first batch sets the scale: an untrained critic's outputs mean nothing
+            last = self.net.head[-1]
+            last.weight.mul_(self.std / std)
+            last.bias.mul_(self.std).add_(self.mean - mean).div_(std)
+        self.mean.copy_(mean)
+        self.std.copy_(std)
+        self.seen.fill_(True)
 
 
-def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tuple[float, float]):
-    """(actor, critic) TorchRL modules for the groups of one env (``("cav",)``, ``("tl",)`` or both)."""
+def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tuple[float, float],
+                  init_spread: float | None = None, init_follow: float = 0.8):
+    """(actor, critic) TorchRL modules for the groups of one env (``("cav",)``, ``("tl",)`` or both).
+
+    With ``init_spread`` (m/s^2) the actor starts at nominal (:meth:`RecoveryActor.init_nominal`):
+    CAV location 0 with a spread of about ``init_spread`` (the pre-tanh scale times the half range),
+    p(light action 0) = ``init_follow``."""
     groups = tuple(k for k in KINDS if k in groups)
     in_keys = [(g, "observation") for g in groups]
     out_keys, dist_map, names, extra = [], {}, {}, {}
@@ -118,6 +162,8 @@ def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tupl
             dist_map["tl"] = SlotCategorical
         names[g] = (g, "action")
     actor_net = RecoveryActor(cfg)
+    if init_spread is not None:
+        actor_net.init_nominal(init_spread / (0.5 * (action_bounds[1] - action_bounds[0])), init_follow)
     params = TensorDictModule(ActorParams(actor_net, groups), in_keys=in_keys, out_keys=out_keys)
     actor = ProbabilisticActor(
         params, in_keys=["params"], out_keys=[(g, "action") for g in groups],
@@ -134,6 +180,8 @@ class ExportablePolicy(nn.Module):
 
     ``forward(cav_obs [B, Nc, 9], tl_obs [B, Nt, 11]) -> (accel [B, Nc] m/s^2, switch [B, Nt] int64)``.
     Pad a missing group with zero rows (present = 0); padded CAV slots get acceleration 0.
+    CAVs: tanh(loc) onto [low, high] (the TanhNormal's median); with low = -high, loc 0 gives exactly
+    0.0 (-h + (0 + 1) * 0.5 * 2h = 0 in floating point), the env's "no command". Lights: argmax.
     """
 
     def __init__(self, actor_net: RecoveryActor, low: float, high: float) -> None:

@@ -4,11 +4,15 @@
              [--config FILE] [--device cpu|cuda] [--quiet]
 
 A TorchRL ``Collector`` (``--workers`` > 1: one env per process) gathers batches from the env under
-its act-only-on-faults gate; GAE runs over whole trajectories; the PPO update (``ClipPPOLoss``) uses
-only the steps under recovery control. The run folder gets ``config.json`` (the resolved configs),
-``log.csv`` (TensorBoard events too when installed), ``checkpoints/`` (written atomically, so a crash
-leaves the last one usable), ``policy.pt2`` (``torch.export``) and ``eval.jsonl`` (the final
-evaluation on fixed seeds).
+its act-only-on-faults gate; GAE runs over whole trajectories; the critic is fit on every step and
+the actor (``ClipPPOLoss`` without a critic, per-head entropy, KL early stopping) only on the steps
+under recovery control. The policy starts at nominal (``agents.config`` lists every choice). Each
+batch's row in ``log.csv`` has the approximate KL, clip fraction, entropy per head and agent,
+explained variance, controlled share, the actor's learning rate and the pre-clip gradient norms.
+The run folder gets ``config.json`` (the resolved configs, gamma and lambda included), ``log.csv``
+(TensorBoard events too when installed), ``checkpoints/`` (written atomically, so a crash leaves
+the last one usable), ``policy.pt2`` (``torch.export``) and ``eval.jsonl`` (the final evaluation on
+fixed seeds).
 """
 
 from __future__ import annotations
@@ -23,18 +27,20 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import set_composite_lp_aggregate
+from torch.distributions import Categorical
 from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 import mixedautonomy_env as ma
 from agents.checkpoint import save_checkpoint
-from agents.config import ALGOS, TrainConfig, load_train_config
+from agents.config import ALGOS, TrainConfig, discounts, load_train_config
 from agents.policy import build_modules
 from agents.torchrl_env import make_env
 from mixedautonomy_env.config import ConfigError, config_to_dict
@@ -51,6 +57,49 @@ def resolve_device(name: str) -> torch.device:
     return torch.device("cpu")
 
 
+LOG_STATS = ("control", "actor_steps", "critic_steps", "actor_updates", "kl_stop_epoch", "kl", "clip_fraction",
+             "entropy_cav", "entropy_tl", "explained_variance", "loss_objective", "loss_entropy", "loss_critic",
+             "grad_norm_actor", "grad_norm_critic", "clipped_actor", "clipped_critic", "value_mean", "value_std",
+             "lr")
+
+
+class Batch(NamedTuple):
+    """One collected batch, flat, after GAE: the actor's steps, the critic's (all) and the control share."""
+
+    actor: TensorDictBase
+    critic: TensorDictBase
+    control: float
+
+
+def _entropy_key(name) -> tuple[str, ...]:
+    return (*name[:-1], name[-1] + "_entropy")
+
+
+def head_entropy(dist, samples: int = 1) -> torch.Tensor:
+    """Entropy of one head per step, summed over its present agents ([B, N] agents -> [B]): exact for
+    the lights' categorical, Monte Carlo (reparameterised, ``samples`` draws) for the CAVs' TanhNormal."""
+    if isinstance(dist, Categorical):
+        return dist.entropy().sum(-1)
+    value = dist.rsample((samples,))
+    return -dist.log_prob(value).mean(0).sum(-1)
+
+
+class RecoveryPPOLoss(ClipPPOLoss):
+    """TorchRL's ``ClipPPOLoss`` on the actor alone, with one entropy coefficient per head.
+
+    It is built without a critic, so it never estimates advantages itself: they must be in the
+    input (GAE writes them over whole trajectories before the update; a missing ``advantage`` is an
+    error, not a silent per-minibatch recomputation). The entropy is per head (``("cav",
+    "action_entropy")``, ``("tl", "action_entropy")``: each the joint entropy of its present agents)
+    so that ``entropy_coeff`` can be a mapping with a coefficient per head.
+    """
+
+    def _get_entropy(self, dist, adv_shape: torch.Size):
+        heads = {_entropy_key(name): head_entropy(d, self.samples_mc_entropy).reshape(adv_shape)
+                 for name, d in dist.dists.items()}
+        return TensorDict(heads, batch_size=adv_shape).unsqueeze(-1)
+
+
 class Trainer:
     """One training run of one scenario."""
 
@@ -58,33 +107,39 @@ class Trainer:
                  device: str = "cpu", quiet: bool = False) -> None:
         set_composite_lp_aggregate(True).set()  # one joint log-probability over all agents
         warnings.filterwarnings("ignore", message="You are using a composite distribution, yet your log-prob")
-        self.cfg, self.seed, self.out, self.workers, self.quiet = cfg, seed, out, workers, quiet
+        self.seed, self.out, self.workers, self.quiet = seed, out, workers, quiet
         self.device = resolve_device(device)
         self.scenario = ma.load_scenario(scenario)
         self.overrides = {"control": {"actions": "on_faults" if cfg.act_only_on_faults else "always"}}
         probe = make_env(scenario, self.overrides)
         self.groups = tuple(probe.group_map)
-        self.bounds = (-self.scenario.control.max_decel, self.scenario.control.max_accel)
         probe.close()
+        # symmetric bounds (the env clips to [-max_decel, max_accel]), so that location 0 is residual 0
+        reach = max(self.scenario.control.max_decel, self.scenario.control.max_accel)
+        self.bounds = (-reach, reach)
         torch.manual_seed(seed)
         np.random.seed(seed)
         lights = 3 if self.scenario.control.light_action == "programme" else 2
-        if cfg.model.light_actions != lights:
-            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, light_actions=lights))
-            self.cfg = cfg
-        self.actor, self.critic = build_modules(cfg.model, self.groups, self.bounds)
+        gamma, lmbda = discounts(cfg, self.scenario.family, self.scenario.step_length)
+        self.cfg = cfg = dataclasses.replace(cfg, gamma=gamma, lmbda=lmbda,
+                                             model=dataclasses.replace(cfg.model, light_actions=lights))
+        self.actor, self.critic = build_modules(cfg.model, self.groups, self.bounds, init_spread=cfg.init_spread,
+                                                init_follow=cfg.init_follow)
         self.actor.to(self.device)
         self.critic.to(self.device)
-        self.loss = ClipPPOLoss(self.actor, self.critic, clip_epsilon=cfg.clip_epsilon,
-                                entropy_coeff=cfg.entropy_coeff, critic_coeff=cfg.critic_coeff,
-                                normalize_advantage=True)
-        actions = [(g, "action") for g in self.groups]
-        self.loss.set_keys(sample_log_prob="sample_log_prob", value="state_value", reward="team_reward",
-                           action=actions if len(actions) > 1 else actions[0])
-        self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=self.critic, average_gae=False,
+        coeffs = {"cav": cfg.entropy_cav, "tl": cfg.entropy_tl}
+        self.action_keys = [(g, "action") for g in self.groups]
+        self.loss = RecoveryPPOLoss(self.actor, None, clip_epsilon=cfg.clip_epsilon, functional=False,
+                                    entropy_coeff={_entropy_key(k): coeffs[k[0]] for k in self.action_keys},
+                                    normalize_advantage=True)
+        self.loss.set_keys(sample_log_prob="sample_log_prob", advantage="advantage",
+                           action=self.action_keys if len(self.action_keys) > 1 else self.action_keys[0])
+        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=self.critic, average_gae=False,
                        deactivate_vmap=True)
         self.gae.set_keys(reward="team_reward", value="state_value", done="done", terminated="terminated")
-        self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr)
+        self.optim = torch.optim.Adam([{"params": list(self.actor.parameters()), "lr": cfg.lr},
+                                       {"params": list(self.critic.parameters()), "lr": cfg.critic_lr}],
+                                      eps=cfg.adam_eps)
         self.frames = 0
 
     def _collector(self) -> Collector:
@@ -141,39 +196,114 @@ class Trainer:
         ep = data["next", g, "episode_reward"][..., 0, 0].reshape(-1)
         return [float(x) for x in ep[done]]
 
-    def recovery_batch(self, data):
-        """GAE over the batch's whole trajectories, then the steps whose actions were applied (under
-        recovery control) - or all steps if ``recovery_steps_only`` is off. Returns (steps, control share)."""
+    def recovery_batch(self, data) -> Batch:
+        """GAE over the batch's whole trajectories, written into the tensordict the update reads (on
+        the training device: on CUDA ``.to`` makes a copy, so GAE runs on the moved tensordict, never
+        on the collector's), then the flat steps: all of them for the critic, those under recovery
+        control (whose actions were applied) for the actor - all of them if ``recovery_steps_only``
+        is off."""
         g = self.groups[0]
+        data = data.to(self.device)
         data.set(("next", "team_reward"), data["next", g, "reward"][..., 0, :])
         with torch.no_grad():
-            self.gae(data.to(self.device))
+            self.gae(data)
         flat = data.reshape(-1)
         control = flat["next", g, "info", "under_control"][:, 0].bool()
-        return (flat[control] if self.cfg.recovery_steps_only else flat), float(control.float().mean())
+        actor = flat[control] if self.cfg.recovery_steps_only else flat
+        return Batch(actor, flat, float(control.float().mean()))
+
+    def _minibatches(self, n: int) -> tuple[torch.Tensor, ...]:
+        """A shuffled split of range(n) into about equal minibatches of at most ``minibatch``."""
+        return torch.randperm(n, device=self.device).tensor_split(max(1, -(-n // self.cfg.minibatch)))
 
     def _update(self, data) -> dict[str, float]:
-        """PPO epochs of minibatches on the batch's recovery steps."""
-        batch, control = self.recovery_batch(data)
-        steps = batch.batch_size.numel()
-        stats = {"control": control, "updated_steps": steps,
-                 "loss_objective": float("nan"), "loss_critic": float("nan"), "loss_entropy": float("nan")}
-        if steps == 0:
+        """PPO on one batch: up to ``epochs`` epochs, each the actor's minibatches of its steps (until
+        the approximate KL passes ``kl_target``) then the critic's minibatches of all steps."""
+        batch = self.recovery_batch(data)
+        cfg, critic = self.cfg, self.critic.module
+        n_actor, n_all = batch.actor.batch_size.numel(), batch.critic.batch_size.numel()
+        stats = dict.fromkeys(LOG_STATS, float("nan"))
+        stats.update(control=batch.control, actor_steps=n_actor, critic_steps=n_all, actor_updates=0,
+                     kl_stop_epoch=0)
+        if n_all == 0:
             return stats
-        batch = batch.to(self.device)
-        sums: dict[str, list[float]] = {"loss_objective": [], "loss_critic": [], "loss_entropy": []}
-        for _ in range(self.cfg.epochs):
-            for idx in torch.randperm(steps).split(self.cfg.minibatch):
-                out = self.loss(batch[idx])
-                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+        stats["explained_variance"] = explained_variance(batch.critic["state_value"], batch.critic["value_target"])
+        critic.update_stats(batch.critic["value_target"], cfg.value_norm_decay)
+        actor_params, critic_params = self.optim.param_groups[0]["params"], self.optim.param_groups[1]["params"]
+        logs: dict[str, list[float]] = {k: [] for k in ("loss_objective", "loss_entropy", "clip_fraction",
+                                                        "grad_norm_actor", "clipped_actor", "loss_critic",
+                                                        "grad_norm_critic", "clipped_critic")}
+        actor_on = n_actor > 0
+        for epoch in range(cfg.epochs):
+            for idx in self._minibatches(n_actor) if actor_on else ():
+                out = self.loss(batch.actor[idx])
+                kl = float(out["mean_ratio"] - 1.0 + out["kl_approx"])  # E[r - 1 - log r] before this step
+                if cfg.kl_target and kl > cfg.kl_target:
+                    actor_on, stats["kl_stop_epoch"] = False, epoch + 1
+                    break
                 self.optim.zero_grad()
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.max_grad_norm)
+                (out["loss_objective"] + out["loss_entropy"]).backward()
+                norm = _clip(actor_params, cfg.max_grad_norm)
                 self.optim.step()
-                for k in sums:
-                    sums[k].append(out[k].detach().item())
-        stats.update({k: float(np.mean(v)) for k, v in sums.items()})
+                stats["actor_updates"] += 1
+                logs["loss_objective"].append(out["loss_objective"].item())
+                logs["loss_entropy"].append(out["loss_entropy"].item())
+                logs["clip_fraction"].append(out["clip_fraction"].item())
+                logs["grad_norm_actor"].append(norm)
+                logs["clipped_actor"].append(float(norm > cfg.max_grad_norm > 0))
+            for idx in self._minibatches(n_all):
+                loss = self.critic_loss(batch.critic[idx])
+                self.optim.zero_grad()
+                loss.backward()
+                norm = _clip(critic_params, cfg.critic_max_grad_norm)
+                self.optim.step()
+                logs["loss_critic"].append(loss.item())
+                logs["grad_norm_critic"].append(norm)
+                logs["clipped_critic"].append(float(norm > cfg.critic_max_grad_norm > 0))
+        stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
+        stats.update(value_mean=float(critic.mean), value_std=float(critic.std))
+        if n_actor:
+            stats.update(self.policy_diagnostics(batch.actor))
+            self._adapt_lr(bool(stats["kl_stop_epoch"]), stats["kl"])
+        stats["lr"] = self.optim.param_groups[0]["lr"]
         return stats
+
+    def _adapt_lr(self, stopped: bool, kl: float) -> None:
+        """``lr_adapt``: the actor's learning rate / 1.5 after a batch that hit ``kl_target`` (or ended
+        above 2x it), x 1.5 after one that ended below half of it, within [lr_min, lr_max]. The same
+        step moves a narrow CAV TanhNormal much further in KL than a light's categorical, so each
+        family finds the rate that fills the trust region instead of one rate for all."""
+        cfg, group = self.cfg, self.optim.param_groups[0]
+        if not cfg.lr_adapt or not cfg.kl_target or not np.isfinite(kl):
+            return
+        if stopped or kl > 2.0 * cfg.kl_target:
+            group["lr"] = max(cfg.lr_min, group["lr"] / 1.5)
+        elif kl < 0.5 * cfg.kl_target:
+            group["lr"] = min(cfg.lr_max, group["lr"] * 1.5)
+
+    def critic_loss(self, steps) -> torch.Tensor:
+        """Half the mean squared error of the critic in normalised units (clipped with ``value_clip``)."""
+        critic = self.critic.module
+        pred = critic.normalize(critic(*(steps[k] for k in self.critic.in_keys)))
+        target = critic.normalize(steps["value_target"])
+        loss = (pred - target).pow(2)
+        if self.cfg.value_clip:
+            old = critic.normalize(steps["state_value"])
+            clipped = old + (pred - old).clamp(-self.cfg.value_clip, self.cfg.value_clip)
+            loss = torch.maximum(loss, (clipped - target).pow(2))
+        return 0.5 * loss.mean()
+
+    @torch.no_grad()
+    def policy_diagnostics(self, steps) -> dict[str, float]:
+        """After an update, on the actor's steps: the approximate KL to the collecting policy and each
+        head's entropy per present agent (nats)."""
+        dist = self.actor.get_dist(steps)
+        log_ratio = dist.log_prob(steps.select(*self.action_keys)).reshape(-1) - steps["sample_log_prob"].reshape(-1)
+        out = {"kl": float((log_ratio.exp() - 1.0 - log_ratio).mean())}
+        for (group, _), d in dist.dists.items():
+            agents = d.present.sum().clamp(min=1.0)
+            out[f"entropy_{group}"] = float(head_entropy(d, 16).sum() / agents)
+        return out
 
     def _save(self, path: Path) -> None:
         save_checkpoint(path, algo=self.cfg.algo, scenario=self.scenario.id, family=self.scenario.family,
@@ -215,6 +345,17 @@ class _Log:
         self._file.close()
         if self._tb is not None:
             self._tb.close()
+
+
+def _clip(params: list[torch.nn.Parameter], max_norm: float) -> float:
+    """Clip the gradients of ``params`` at ``max_norm`` (0: no clip); return their norm before."""
+    return float(torch.nn.utils.clip_grad_norm_(params, max_norm if max_norm > 0 else float("inf")))
+
+
+def explained_variance(values: torch.Tensor, targets: torch.Tensor) -> float:
+    """1 - Var(targets - values) / Var(targets): 1 a perfect critic, 0 no better than the mean."""
+    var = targets.var(correction=0)
+    return float(1.0 - (targets - values).var(correction=0) / var) if var > 0 else float("nan")
 
 
 def _progress(total: int, quiet: bool):

@@ -1,9 +1,9 @@
 """Training throughput of ppo-attn and ppo side by side, and the attention overhead ratio.
 
 For each scenario both algos train for ``--frames`` env steps with the same seed and settings
-(Table 2 defaults); frames/s counts collection and PPO updates together. The overhead ratio is
-ppo frames/s over ppo-attn frames/s (the paper reports 1.2x; target at most 1.3x). Medians over
-``--reps`` runs, alternating the algos. Usage::
+(the ``configs/train`` defaults, batches of at most 3000 frames); frames/s counts collection and
+PPO updates together. The overhead ratio is ppo frames/s over ppo-attn frames/s (the paper
+reports 1.2x; target at most 1.3x). Medians over ``--reps`` runs, alternating the algos. Usage::
 
     python benchmarks/train_throughput.py [--frames 3000] [--reps 3] [--scenarios figure_eight_1 grid_0]
 """
@@ -24,7 +24,7 @@ from agents.train import Trainer
 
 def frames_per_second(algo: str, scenario: str, frames: int, seed: int) -> tuple[float, float]:
     """(frames/s of the whole run, share of the time spent in PPO updates)."""
-    cfg = load_train_config(algo, overrides={"frames": frames, "frames_per_batch": min(1500, frames)})
+    cfg = load_train_config(algo, overrides={"frames": frames, "frames_per_batch": min(3000, frames)})
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, scenario, seed, Path(tmp), quiet=True)
         update = trainer._update

@@ -116,11 +116,13 @@ def test_updates_use_only_steps_under_recovery_control(tmp_path, tiny_config):
     data = next(iter(collector))
     collector.shutdown()
     under = data["next", "cav", "info", "under_control"][:, 0]
-    batch, share = trainer.recovery_batch(data)
+    batch = trainer.recovery_batch(data)
     assert 0 < under.sum() < len(under), "the batch has steps inside and outside recovery windows"
-    assert batch.batch_size.numel() == int(under.sum()) and share == pytest.approx(float(under.float().mean()))
-    assert bool(batch["next", "cav", "info", "under_control"].all())
-    assert torch.isfinite(batch["advantage"]).all()
+    assert batch.actor.batch_size.numel() == int(under.sum())
+    assert batch.control == pytest.approx(float(under.float().mean()))
+    assert bool(batch.actor["next", "cav", "info", "under_control"].all())
+    assert batch.critic.batch_size.numel() == len(under), "the critic gets every step"
+    assert torch.isfinite(batch.actor["advantage"]).all() and torch.isfinite(batch.critic["value_target"]).all()
 
 
 def test_masked_attention_gives_no_nan_with_all_slots_empty():
