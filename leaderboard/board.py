@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from leaderboard import store
+from leaderboard.reasons import clean, public
 from leaderboard.stats import iqm, normalise, probability_of_improvement, stratified_bootstrap
 from leaderboard.suite import Suite
 
@@ -29,7 +30,8 @@ def _scores(conn: sqlite3.Connection, run: dict) -> tuple[dict[str, np.ndarray],
 
 def standings(conn: sqlite3.Connection, suite: Suite, split: str) -> dict[str, Any]:
     """Every finished run of the split (this suite version), ranked by the IQM of normalised scores."""
-    runs = store.latest_runs(conn, split, suite.version)
+    runs = [{**r, "name": clean(r["name"], 64), "algorithm": clean(r["algorithm"], 64), "reason": public(r["reason"])}
+            for r in store.latest_runs(conn, split, suite.version)]  # only text that is safe to publish
     complete = [r for r in runs if r["status"] == "complete"]
     data = {r["id"]: _scores(conn, r) for r in complete}
     refs = {r["name"]: r for r in complete if r["kind"] == "reference"}

@@ -1,6 +1,6 @@
 """pz-leaderboard: score submissions, score the references, show and render the leaderboard.
 
-    pz-leaderboard score SUBMISSION_DIR [--split dev|test|unseen] [--workers N]
+    pz-leaderboard score SUBMISSION_DIR [--split dev|test|unseen] [--workers N] [--trusted]
     pz-leaderboard baselines [--split ...] [--workers N] [--only none ppo ppo-attn]
     pz-leaderboard show [--split dev]
     pz-leaderboard render --out DIR [--splits dev unseen]
@@ -9,8 +9,14 @@
 Common options: ``--db FILE`` (default leaderboard.sqlite), ``--suite FILE`` (default
 configs/leaderboard/suite.toml), ``--test-seeds FILE`` (or $MIXEDAUTONOMY_TEST_SEEDS).
 
+``score`` runs the submission in the bubblewrap sandbox (``leaderboard/README.md``); it stops with
+exit status 2 before recording anything when bwrap is missing or cannot build the sandbox here.
+``--trusted`` skips the sandbox: only for a submission you trust (your own, on your machine). The
+references (``baselines``) are the suite's own code and always run trusted.
+
 Exit status: 0 on success; 1 when a scored run failed (``score``, ``baselines``: the run is still
-recorded in the database, its reason is printed to stderr); 2 for a bad config or submission folder.
+recorded in the database, its reason is printed to stderr; the raw detail is in the operator log,
+``DB.operator.log``); 2 for a bad config or submission folder, or no sandbox.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from leaderboard import board, scoring, store
+from leaderboard import board, reasons, scoring, store
+from leaderboard.sandbox import SandboxUnavailableError
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import SPLITS, load_suite, read_test_seeds
 from mixedautonomy_env.config import ConfigError
@@ -38,6 +45,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("submission", type=Path)
     p.add_argument("--split", choices=SPLITS, default="dev")
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--trusted", action="store_true",
+                   help="run the policy without the sandbox (only for a submission you trust)")
     _common(p)
     p = sub.add_parser("baselines", help="score the references (no recovery, ppo, ppo-attn)")
     p.add_argument("--split", choices=SPLITS, default="dev")
@@ -60,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
     try:
         failed = _dispatch(args)
-    except (ConfigError, SubmissionError) as exc:
+    except (ConfigError, SubmissionError, SandboxUnavailableError) as exc:
         print(f"pz-leaderboard: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     if failed:
@@ -80,7 +89,7 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
     seeds = read_test_seeds(args.test_seeds) or None
     if args.command == "score":
         run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
-                            test_seeds=seeds)
+                            test_seeds=seeds, trusted=args.trusted)
         failed += _report(args.db, run)
     elif args.command == "baselines":
         runs = scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
@@ -89,9 +98,11 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
             failed += _report(args.db, run)
     elif args.command == "show":
         conn = store.connect(args.db)
+        store.reap_dead(conn)
         print(board.text_table(board.standings(conn, suite, args.split)))
     else:
         conn = store.connect(args.db)
+        store.reap_dead(conn)
         for path in board.render(conn, suite, tuple(args.splits), args.out):
             print(path)
     return failed
@@ -102,7 +113,10 @@ def _report(db: Path, run_id: int) -> list[tuple[int, str]]:
     conn = store.connect(db)
     name, status, reason = conn.execute("SELECT name, status, reason FROM runs WHERE id = ?", (run_id,)).fetchone()
     n = conn.execute("SELECT COUNT(*) FROM episodes WHERE run_id = ?", (run_id,)).fetchone()[0]
+    reason = reasons.public(reason)
     print(f"run {run_id}: {name} {status}, {n} episodes" + (f" - {reason}" if reason else ""))
+    if status != "complete":
+        reason = f"{reason} (details: {reasons.log_path(db)})"
     return [] if status == "complete" else [(run_id, f"{name}: {reason or status}")]
 
 

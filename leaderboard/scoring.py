@@ -3,31 +3,37 @@
 Each scenario of a split is one task (run in parallel processes with ``workers`` > 1). A task runs
 the scenario's default fault schedule plus the suite's sensor noise under the act-only-on-faults
 gate, for every seed of the split; the policy is asked for actions at the steps whose actions apply
-(inside recovery windows). Episodes go to the database as they finish. The first failure of a
-submission stops it and is recorded with its reason; nothing else is affected.
+(inside recovery windows). Every episode gets a fresh sandboxed policy process (see
+:mod:`leaderboard.sandbox`), told only the episode's index in the split, never its seed. Episodes go
+to the database as they finish. The first failure of a submission stops it and is recorded with a
+fixed category and a short detail (:mod:`leaderboard.reasons`); the raw detail goes to the operator's
+log next to the database. Any exception while scoring an episode is that episode's failure, never a
+crash of the scorer; nothing else in the database is affected.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import shutil
 import tempfile
 import time
+import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 import mixedautonomy_env as ma
-from leaderboard import store
-from leaderboard.sandbox import PolicyWorker, SandboxError
+from leaderboard import reasons, store
+from leaderboard.reasons import ScoringError
+from leaderboard.sandbox import Jail, PolicyWorker, jail
 from leaderboard.stats import composite
-from leaderboard.submission import Submission, SubmissionError, folder_digest, load_submission
+from leaderboard.submission import Submission, SubmissionError, folder_digest, load_submission, stage
 from leaderboard.suite import Suite, load_suite
 from mixedautonomy_env.config import ConfigError, config_to_dict, merge_tables
+from mixedautonomy_env.networks import cache_root
 from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
 
 
@@ -60,121 +66,191 @@ def versions() -> dict[str, str]:
 
 
 def score_task(task: dict[str, Any]) -> dict[str, Any]:
-    """Score one scenario for one run, writing each episode as it finishes (runs in any process)."""
-    suite = load_suite(task["suite"])
-    sid = task["scenario"]
-    conn = store.connect(task["db"])
-    env = ma.parallel_env(sid, **env_overrides(suite, sid))
-    worker = None
-    done = 0
-    scratch = Path(tempfile.mkdtemp(prefix="sandbox-"))
+    """Score one scenario for one run, writing each episode as it finishes (runs in any process).
+    Never raises: a failure of the submission or of the scorer is the task's recorded result."""
+    sid, db, done = task["scenario"], task["db"], 0
+    index = 0
+    conn = None
     try:
-        if task["submission"] is not None:
-            worker = PolicyWorker({**task["submission"], "spec": policy_spec(env)}, scratch, suite.limits.memory_mb,
-                                  suite.limits.startup_seconds, suite.limits.step_seconds)
-        for seed in task["seeds"]:
-            metrics = _episode(env, worker, seed, suite.limits.episode_seconds)
+        suite = load_suite(task["suite"])
+        conn = store.connect(db)
+        env = ma.parallel_env(sid, **env_overrides(suite, sid))
+    except Exception as exc:  # noqa: BLE001 - the scorer's own failure, recorded
+        if conn is not None:
+            conn.close()
+        return _failed(task, ScoringError("scorer-error", f"{_name(exc)} while building the scenario",
+                                     traceback.format_exc()), None, done)
+    box = Jail(**task["jail"]) if task.get("jail") else None
+    try:
+        for index, seed in enumerate(task["seeds"]):
+            try:
+                metrics = _episode(env, task["submission"], box, suite, index, seed)
+            except ScoringError as failure:
+                return _failed(task, failure, index, done)
+            except Exception as exc:  # noqa: BLE001 - the scorer's own failure, recorded
+                return _failed(task, ScoringError("scorer-error", f"{_name(exc)} while scoring the episode",
+                                             traceback.format_exc()), index, done)
             store.add_episode(conn, task["run_id"], sid, seed, composite(metrics), metrics)
             done += 1
         return {"scenario": sid, "status": "complete", "reason": None, "episodes": done}
-    except (SandboxError, ValueError, TypeError) as exc:  # the env rejects bad actions with these
-        return {"scenario": sid, "status": "failed", "reason": f"{sid}: {exc}", "episodes": done}
+    except Exception as exc:  # noqa: BLE001 - e.g. the database refused the episode
+        return _failed(task, ScoringError("scorer-error", f"{_name(exc)} while recording the episode",
+                                     traceback.format_exc()), index, done)
     finally:
-        if worker is not None:
-            worker.close()
-        shutil.rmtree(scratch, ignore_errors=True)
         env.close()
         conn.close()
 
 
-def _episode(env: ma.MixedAutonomyEnv, worker: PolicyWorker | None, seed: int, limit_s: float) -> dict[str, Any]:
+def _name(exc: BaseException) -> str:
+    return reasons.token(type(exc).__name__)
+
+
+def _failed(task: dict[str, Any], failure: ScoringError, index: int | None, done: int) -> dict[str, Any]:
+    sid = task["scenario"]
+    where = f"scenario {sid}" + (f", episode {index}" if index is not None else "")
+    reasons.log(task["db"], run_id=task["run_id"], scenario=sid, episode=index, category=failure.category,
+                reason=failure.reason(where), raw=failure.raw, output=getattr(failure, "output", ""))
+    return {"scenario": sid, "status": "failed", "reason": failure.reason(where), "episodes": done}
+
+
+def _episode(env: ma.MixedAutonomyEnv, submission: dict | None, box: Jail | None, suite: Suite, index: int,
+             seed: int) -> dict[str, Any]:
+    """One episode with a fresh policy process, told the episode's index (not its seed)."""
     obs, infos = env.reset(seed=seed)
-    if worker is not None:
-        worker.reset(seed)
-    spent = 0.0
-    while env.agents:
-        actions = {}
-        if worker is not None and next(iter(infos.values()))["fault_active"]:
-            t0 = time.perf_counter()
-            present = {a: bool(i["present"]) for a, i in infos.items()}
-            actions = worker.act(obs, present, env.state() if worker.wants_state else None)
-            spent += time.perf_counter() - t0
-            if spent > limit_s:
-                raise SandboxError(f"the policy used more than {limit_s:g} s in one episode (time limit)")
-            _check_finite(actions)
-        obs, _, _, _, infos = env.step(actions)
-    return dict(next(iter(infos.values()))["episode"])
+    if submission is None:
+        while env.agents:
+            obs, _, _, _, infos = env.step({})
+        return dict(next(iter(infos.values()))["episode"])
+    limits = suite.limits
+    worker = PolicyWorker(submission, policy_spec(env), limits, jail=box)
+    try:
+        worker.reset(index)
+        spent = 0.0
+        while env.agents:
+            actions = {}
+            if next(iter(infos.values()))["fault_active"]:
+                t0 = time.perf_counter()
+                present = {a: bool(i["present"]) for a, i in infos.items()}
+                actions = worker.act(obs, present, env.state() if worker.wants_state else None)
+                spent += time.perf_counter() - t0
+                if spent > limits.episode_seconds:
+                    raise ScoringError("timeout", f"the policy's calls took more than {limits.episode_seconds:g} s in "
+                                             "one episode (limits.episode_seconds)")
+            try:
+                obs, _, _, _, infos = env.step(actions)
+            except (ValueError, TypeError) as exc:  # the env's checks of actions
+                if not actions:
+                    raise
+                raise ScoringError("bad-action", "the env rejected an action", str(exc)) from exc
+        return dict(next(iter(infos.values()))["episode"])
+    finally:
+        worker.close()
 
 
-def _check_finite(actions: dict[str, Any]) -> None:
-    for agent, value in actions.items():
-        if isinstance(value, np.ndarray) and not np.all(np.isfinite(value)):
-            raise SandboxError(f"act() returned {value.tolist()} for {agent}: actions must be finite numbers")
+def private_paths(db: str | Path, suite: Suite) -> list[Path]:
+    """The scorer's files that the sandbox must not show (the jail refuses to start if it would)."""
+    import leaderboard
+
+    return [Path(db), reasons.log_path(db), cache_root(), Path(ma.__file__).parent, Path(leaderboard.__file__).parent,
+            Path(suite.path) if suite.path else Path(db), Path.home()]
 
 
 def score(folder: str | Path | None, *, suite: Suite | None = None, split: str = "dev", db: str | Path,
-          workers: int = 1, test_seeds: tuple[int, ...] | None = None, reference: str | None = None) -> int:
+          workers: int = 1, test_seeds: tuple[int, ...] | None = None, reference: str | None = None,
+          trusted: bool = False) -> int:
     """Score a submission folder (or, with ``reference``, one of the suite's references); return the run id.
 
-    Invalid submissions are recorded as failed runs with the validation report as the reason.
+    The submission is copied (regular files only, within the size cap) and runs in the sandbox unless
+    ``trusted``; :class:`leaderboard.sandbox.SandboxUnavailableError` (raised before anything is recorded)
+    says when the sandbox cannot run here. Invalid submissions are recorded as failed runs.
     """
     suite = suite or load_suite()
     scenarios, seeds = suite.scenarios(split), suite.seeds(split, test_seeds)
+    box = jail(private_paths(db, suite)) if folder is not None and not trusted else None
     conn = store.connect(db)
-    sub, problem = _load(folder)
-    name = reference or (sub.name if sub else Path(folder).name)
-    info = {"authors": list(sub.authors), "contact": sub.contact, "description": sub.description} if sub else {}
-    run_id = store.start_run(conn, name=name, kind="reference" if reference else "submission",
-                             algorithm=sub.algorithm if sub else ("none" if reference == "none" else "?"),
-                             digest=folder_digest(Path(folder)) if folder and Path(folder).is_dir() else "-",
-                             split=split, suite_version=suite.version, versions=versions(), info=info)
-    if problem:
-        store.finish_run(conn, run_id, "failed", problem)
-        return run_id
-    shared = {"suite": suite.path, "db": str(db), "run_id": run_id, "seeds": list(seeds),
-              "submission": _payload(sub) if sub else None}
-    tasks = [{**shared, "scenario": sid} for sid in scenarios]
-    results = _run(tasks, workers)
-    failed = [r["reason"] for r in results if r["status"] != "complete"]
-    store.finish_run(conn, run_id, "failed" if failed else "complete", "; ".join(failed) or None)
-    conn.close()
-    return run_id
-
-
-def _load(folder: str | Path | None) -> tuple[Submission | None, str | None]:
-    if folder is None:
-        return None, None
+    store.reap_dead(conn)
+    staging = Path(tempfile.mkdtemp(prefix="lb-stage-"))
     try:
-        return load_submission(folder), None
+        sub, problem, staged = _prepare(folder, staging, suite)
+        name = reference or (sub.name if sub else Path(folder).name)
+        info = {"authors": list(sub.authors), "contact": sub.contact, "description": sub.description} if sub else {}
+        run_id = store.start_run(conn, name=name, kind="reference" if reference else "submission",
+                                 algorithm=sub.algorithm if sub else ("none" if reference == "none" else "?"),
+                                 digest=folder_digest(staged) if staged else "-", split=split,
+                                 suite_version=suite.version, versions=versions(), info=info)
+        try:
+            if problem:
+                reasons.log(db, run_id=run_id, category=problem.category, reason=problem.reason(), raw=problem.raw)
+                store.finish_run(conn, run_id, "failed", problem.reason())
+                return run_id
+            shared = {"suite": suite.path, "db": str(db), "run_id": run_id, "seeds": list(seeds),
+                      "submission": _payload(sub) if sub else None,
+                      "jail": {"bwrap": box.bwrap, "mode": box.mode} if box else None}
+            results = _run([{**shared, "scenario": sid} for sid in scenarios], workers)
+            failed = [r["reason"] for r in results if r["status"] != "complete"]
+            store.finish_run(conn, run_id, "failed" if failed else "complete", reasons.join(failed) or None)
+        except BaseException as exc:
+            why = ("interrupted: the scoring process was stopped" if isinstance(exc, KeyboardInterrupt)
+                   else f"scorer-error: {_name(exc)} in the scorer")
+            reasons.log(db, run_id=run_id, category=why.split(":")[0], reason=why, raw=traceback.format_exc())
+            with contextlib.suppress(Exception):
+                store.finish_run(conn, run_id, "failed", why)
+            raise
+        return run_id
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        conn.close()
+
+
+def _prepare(folder: str | Path | None, staging: Path, suite: Suite
+             ) -> tuple[Submission | None, ScoringError | None, Path | None]:
+    """(submission, problem, staged copy): the copy scored, and why it cannot be scored if so."""
+    if folder is None:
+        return None, None, None
+    try:
+        staged = stage(folder, staging / "submission", suite.limits.submission_mb, suite.limits.submission_files)
+    except ScoringError as failure:
+        return None, failure, None
+    try:
+        return load_submission(staged), None, staged
     except SubmissionError as exc:
-        return None, "invalid submission: " + "; ".join(exc.problems)
+        return None, ScoringError("invalid-submission", reasons.sanitise_problems(exc.problems),
+                             "; ".join(exc.problems)), staged
 
 
 def _payload(sub: Submission) -> dict[str, Any]:
-    return {"kind": sub.kind, "folder": str(sub.folder.resolve()), "policies": sub.policies,
-            "entry_point": sub.entry_point}
+    return {"kind": sub.kind, "folder": str(sub.folder), "policies": sub.policies, "entry_point": sub.entry_point}
 
 
-def _run(tasks: list[dict[str, Any]], workers: int) -> list[dict[str, Any]]:
-    """Run tasks (in ``workers`` processes); stop starting new ones after the first failure."""
+def _run(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[dict[str, Any]]:
+    """Run tasks (in ``workers`` processes); stop starting new ones after the first failure. A worker
+    process that dies (``BrokenProcessPool``) is its task's recorded failure."""
     if workers <= 1:
         results = []
         for task in tasks:
-            results.append(score_task(task))
+            results.append(task_fn(task))
             if results[-1]["status"] != "complete":
                 break
         return results
-    results, pending = [], []
+    results: list[dict[str, Any]] = []
+    pending: dict[Any, dict[str, Any]] = {}
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         queue = list(tasks)
         while queue or pending:
             while queue and len(pending) < workers and not any(r["status"] != "complete" for r in results):
-                pending.append(pool.submit(score_task, queue.pop(0)))
+                task = queue.pop(0)
+                pending[pool.submit(task_fn, task)] = task
             if not pending:
                 break
-            finished, rest = wait(pending, return_when=FIRST_COMPLETED)
-            pending = list(rest)
-            results += [f.result() for f in finished]
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                task = pending.pop(future)
+                try:
+                    results.append(future.result())
+                except Exception as exc:  # noqa: BLE001 - e.g. BrokenProcessPool
+                    failure = ScoringError("scorer-error", f"a scoring worker process failed ({_name(exc)})",
+                                      traceback.format_exc())
+                    results.append(_failed(task, failure, None, 0))
             if any(r["status"] != "complete" for r in results):
                 queue.clear()
     return results
@@ -182,7 +258,9 @@ def _run(tasks: list[dict[str, Any]], workers: int) -> list[dict[str, Any]]:
 
 def score_references(*, suite: Suite | None = None, split: str = "dev", db: str | Path, workers: int = 1,
                      test_seeds: tuple[int, ...] | None = None, only: tuple[str, ...] = ()) -> dict[str, int]:
-    """Score the suite's references (the no-recovery reference and the trained baselines)."""
+    """Score the suite's references (the no-recovery reference and the frozen baselines). References
+    are the suite's own code (the expert imports this project), so they run trusted: unsandboxed,
+    under the same limits."""
     suite = suite or load_suite()
     out = {}
     for name in only or tuple(suite.references):
@@ -190,5 +268,5 @@ def score_references(*, suite: Suite | None = None, split: str = "dev", db: str 
             raise ConfigError(f"no reference {name!r} in the suite; references: {', '.join(suite.references)}")
         folder = suite.reference_dir(name)
         out[name] = score(folder, suite=suite, split=split, db=db, workers=workers, test_seeds=test_seeds,
-                          reference=name)
+                          reference=name, trusted=True)
     return out

@@ -3,12 +3,17 @@
 Every episode is written in its own transaction as soon as it is scored, so a crash mid-run loses
 nothing already scored and leaves no half rows; a run stays ``running`` until it is marked
 ``complete`` or ``failed`` (with the reason). Several scoring processes may write at once (WAL).
+Each run records which process scores it (host, boot, pid and the pid's start time); a run left
+``running`` by a process that no longer exists is marked ``failed`` (``scorer-died``) by
+:func:`reap_dead`, which every scoring start and ``show`` call.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import socket
 import sqlite3
 import time
 from pathlib import Path
@@ -28,7 +33,8 @@ CREATE TABLE IF NOT EXISTS runs (
     started REAL NOT NULL,
     finished REAL,
     versions TEXT NOT NULL,          -- JSON: package versions
-    info TEXT NOT NULL               -- JSON: authors, contact, description
+    info TEXT NOT NULL,              -- JSON: authors, contact, description
+    scorer TEXT                      -- host|boot id|pid|start time of the scoring process
 );
 CREATE TABLE IF NOT EXISTS episodes (
     run_id INTEGER NOT NULL REFERENCES runs(id),
@@ -48,16 +54,64 @@ def connect(path: str | Path) -> sqlite3.Connection:
     conn = sqlite3.connect(path, timeout=60.0, isolation_level=None)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.executescript(SCHEMA)
+    if "scorer" not in {row[1] for row in conn.execute("PRAGMA table_info(runs)")}:
+        with conn:
+            conn.execute("ALTER TABLE runs ADD COLUMN scorer TEXT")
     return conn
+
+
+def _boot_id() -> str:
+    try:
+        with open("/proc/sys/kernel/random/boot_id") as f:
+            return f.read().strip()
+    except OSError:
+        return "?"
+
+
+def _start_time(pid: int) -> str | None:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def scorer_id(pid: int | None = None) -> str:
+    """This process (or ``pid``) as the owner of a run."""
+    pid = os.getpid() if pid is None else pid
+    return f"{socket.gethostname()}|{_boot_id()}|{pid}|{_start_time(pid)}"
+
+
+def _alive(owner: str | None) -> bool:
+    if not owner or owner.count("|") != 3:
+        return False
+    host, boot, pid, started = owner.split("|")
+    if host != socket.gethostname():
+        return True  # another machine's process: cannot tell, leave it
+    return boot == _boot_id() and pid.isdigit() and _start_time(int(pid)) == started != "None"
+
+
+def reap_dead(conn: sqlite3.Connection) -> list[int]:
+    """Mark runs whose scoring process is gone as failed (scorer-died); return their ids."""
+    dead = [(rid, owner) for rid, owner in conn.execute("SELECT id, scorer FROM runs WHERE status = 'running'")
+            if not _alive(owner)]
+    for rid, owner in dead:
+        why = ("scorer-died: the scoring process stopped before the run finished"
+               + ("" if owner else " (a scorer that recorded no owner)"))
+        with conn:
+            conn.execute("UPDATE runs SET status = 'failed', reason = ?, finished = ?"
+                         " WHERE id = ? AND status = 'running'", (why, time.time(), rid))
+    return [rid for rid, _ in dead]
 
 
 def start_run(conn: sqlite3.Connection, *, name: str, kind: str, algorithm: str, digest: str, split: str,
               suite_version: str, versions: dict[str, str], info: dict[str, Any]) -> int:
     with conn:
         cur = conn.execute(
-            "INSERT INTO runs (name, kind, algorithm, digest, split, suite_version, status, started, versions, info)"
-            " VALUES (?, ?, ?, ?, ?, ?, 'running', ?, ?, ?)",
-            (name, kind, algorithm, digest, split, suite_version, time.time(), json.dumps(versions), json.dumps(info)))
+            "INSERT INTO runs (name, kind, algorithm, digest, split, suite_version, status, started, versions, info,"
+            " scorer) VALUES (?, ?, ?, ?, ?, ?, 'running', ?, ?, ?, ?)",
+            (name, kind, algorithm, digest, split, suite_version, time.time(), json.dumps(versions), json.dumps(info),
+             scorer_id()))
     return int(cur.lastrowid)
 
 

@@ -17,14 +17,20 @@ Everything is checked before scoring starts; :class:`SubmissionError` lists ever
 from __future__ import annotations
 
 import hashlib
+import os
+import re
+import shutil
+import stat
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from leaderboard.reasons import ScoringError
 from mixedautonomy_env.config import FAMILIES
 
 REQUIRED = {"name": str, "authors": list, "contact": str, "description": str, "algorithm": str}
 OPTIONAL = {"policy": (str, dict), "entry_point": str}
+SHOWN = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.+()-]{0,63}")  # name and algorithm: printed in the tables
 
 
 class SubmissionError(ValueError):
@@ -87,6 +93,9 @@ def load_submission(folder: str | Path) -> Submission:
     if isinstance(data.get("authors"), list) and (not data["authors"] or not all(
             isinstance(a, str) and a.strip() for a in data["authors"])):
         problems.append("field 'authors' must list at least one name (strings)")
+    for key in ("name", "algorithm"):
+        if isinstance(data.get(key), str) and data[key].strip() and not SHOWN.fullmatch(data[key].strip()):
+            problems.append(f"field {key!r} must be at most 64 letters, digits, spaces and _ . + ( ) -")
     for key in sorted(set(data) - set(REQUIRED) - set(OPTIONAL)):
         problems.append(f"unknown field {key!r}; allowed: {', '.join([*REQUIRED, *OPTIONAL])}")
     has_policy, has_entry = "policy" in data, "entry_point" in data
@@ -129,3 +138,49 @@ def _entry_problems(folder: Path, entry: object) -> list[str]:
     if not any(c.is_file() for c in candidates):
         return [f"entry_point module {module!r} has no file {candidates[0].name} in the submission"]
     return []
+
+
+def stage(folder: str | Path, dest: Path, max_mb: float, max_files: int) -> Path:
+    """Copy a submission folder to ``dest`` (which must not exist) for scoring: regular files and
+    folders only (no symbolic links, devices or pipes, whose targets could be the scorer's files),
+    at most ``max_mb`` MB in ``max_files`` files, readable by the sandbox user. Raises
+    :class:`leaderboard.reasons.ScoringError` (``invalid-submission``, ``too-large``)."""
+    folder = Path(folder)
+    if not folder.is_dir() or folder.is_symlink():
+        raise ScoringError("invalid-submission", "the submission is not a folder", str(folder))
+    total, files = 0, 0
+    dest.mkdir(mode=0o755)
+    for root, dirs, names in os.walk(folder, followlinks=False):
+        rel = Path(root).relative_to(folder)
+        for name in sorted(dirs + names):
+            src = Path(root) / name
+            info = src.lstat()
+            if stat.S_ISLNK(info.st_mode) or not (stat.S_ISDIR(info.st_mode) or stat.S_ISREG(info.st_mode)):
+                raise ScoringError("invalid-submission", "the submission holds a symbolic link or a special file "
+                              "(only regular files and folders are allowed)", str(src))
+            target = dest / rel / name
+            if stat.S_ISDIR(info.st_mode):
+                if name == "__pycache__":
+                    dirs.remove(name)
+                    continue
+                target.mkdir(mode=0o755)
+                continue
+            files += 1
+            total += info.st_size
+            if files > max_files or total > max_mb * 1e6:
+                raise ScoringError("too-large", f"the submission is over {max_mb:g} MB or {max_files} files "
+                                           "(limits.submission_mb, limits.submission_files)",
+                              f"{files} files, {total} bytes so far")
+            _copy(src, target)
+    return dest
+
+
+def _copy(src: Path, target: Path) -> None:
+    fin = os.open(src, os.O_RDONLY | os.O_NOFOLLOW)
+    try:
+        fout = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        with os.fdopen(fin, "rb", closefd=False) as a, os.fdopen(fout, "wb") as b:
+            shutil.copyfileobj(a, b)
+        os.chmod(target, 0o644)  # whatever the umask
+    finally:
+        os.close(fin)

@@ -24,10 +24,22 @@ PACKAGE = Path(__file__).resolve().parent
 
 @dataclass(frozen=True)
 class Limits:
-    step_seconds: float = 2.0
-    episode_seconds: float = 900.0
-    memory_mb: int = 4096
-    startup_seconds: float = 120.0
+    """What one policy may use (see the suite file's [limits] and leaderboard/README.md)."""
+
+    step_seconds: float = 2.0  # wall time of one call (reset, act)
+    episode_seconds: float = 900.0  # wall time of the policy's calls over one episode
+    memory_mb: int = 4096  # address space of each of its processes
+    startup_seconds: float = 120.0  # wall time of importing and building the policy
+    cpu_seconds: float = 1020.0  # CPU time (all threads) of each of its processes in one episode, start-up included
+    submission_mb: float = 256.0  # size of the submission folder
+    submission_files: int = 2000  # files in it
+    processes: int = 64  # processes and threads of the sandbox user
+    scratch_mb: int = 256  # the private /tmp (tmpfs), and the largest file it may write
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not value > 0:
+                raise ConfigError(f"limits.{name} must be positive, got {value}")
 
 
 @dataclass(frozen=True)

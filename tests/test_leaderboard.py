@@ -3,6 +3,7 @@ determinism, statistics with known answers, and the rendered page."""
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import textwrap
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leaderboard import board, scoring, store
+from leaderboard import board, reasons, scoring, store
 from leaderboard.stats import composite, iqm, probability_of_improvement, stratified_bootstrap
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import load_suite, read_test_seeds
@@ -98,15 +99,16 @@ def test_same_submission_twice_same_numbers(db):
     assert rows[0] == rows[1] and len(rows[0]) == 4
 
 
-BROKEN = {
-    "wrong_shape": ("return {a: [0.1, 0.2] for a in observations}", "", "must have shape (1,)"),
-    "nan_action": ("return {a: float('nan') for a in observations}", "", "must be finite"),
-    "raises": ("raise RuntimeError('boom in act')", "", "RuntimeError: boom in act"),
-    "endless": ("while True:\n    pass", "", "took longer than 5 s"),
-    "memory_hog": ("blob = bytearray(8 * 1024**3)\nreturn {}", "", "MemoryError"),
+BROKEN = {  # the recorded reason: a fixed category and a detail written by the scorer
+    "wrong_shape": ("return {a: [0.1, 0.2] for a in observations}", "", "bad-action: the action for a CAV must have "
+                    "shape (1,)"),
+    "nan_action": ("return {a: float('nan') for a in observations}", "", "bad-action: actions must be finite"),
+    "raises": ("raise RuntimeError('boom in act')", "", "policy-error: RuntimeError in act()"),
+    "endless": ("while True:\n    pass", "", "timeout: act() took longer than 5 s"),
+    "memory_hog": ("blob = bytearray(8 * 1024**3)\nreturn {}", "", "memory-limit: MemoryError in act()"),
     "network": ("import socket\nsocket.create_connection(('127.0.0.1', 9))\nreturn {}", "",
-                "Network is unreachable|network access is disabled"),
-    "wrong_agent": ("return {'cav_99': 0.0}", "", "unknown agent 'cav_99'"),
+                "policy-error: ConnectionRefusedError in act()|policy-error: OSError in act()"),
+    "wrong_agent": ("return {'cav_99': 0.0}", "", "bad-action: an action for an unknown agent"),
 }
 
 
@@ -119,10 +121,15 @@ def test_broken_submissions_are_recorded_failures(case, db, tmp_path):
     run = scoring.score(python_submission(tmp_path / case, case, body, extra), suite=SUITE, db=db)
     status, why, _ = run_row(db, run)
     assert status == "failed"
-    assert any(part in why for part in reason.split("|")), why
+    assert any(why.startswith(part) for part in reason.split("|")), why
+    assert why.endswith("(scenario figure_eight_1, episode 0)") and reasons.public(why) == why
     after = conn.execute("SELECT id, status FROM runs ORDER BY id").fetchall()
     assert after[:len(before)] == before, "earlier runs are untouched"
     assert conn.execute("SELECT COUNT(*) FROM episodes").fetchone()[0] >= episodes_before
+    if case == "raises":  # the policy's own text stays in the operator's log
+        assert "boom" not in why
+        log = [json.loads(line) for line in reasons.log_path(db).read_text().splitlines()]
+        assert any(e["run_id"] == run and "boom in act" in e["raw"] for e in log)
 
 
 @pytest.mark.parametrize("setup, reason", [

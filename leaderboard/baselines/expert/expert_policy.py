@@ -1,5 +1,5 @@
 """The expert reference as a leaderboard submission: ``mixedautonomy_env.experts.Expert`` behind the
-scorer's protocol (``make_policy(spec)``, ``reset(seed)``, ``act(observations, present)``)."""
+scorer's protocol (``make_policy(spec)``, ``reset(episode)``, ``act(observations, present)``)."""
 
 import numpy as np
 
@@ -11,7 +11,7 @@ class ExpertPolicy:
         low, high = spec["accel_bounds"]
         self.expert = Expert(max_accel=high, max_decel=-low)
 
-    def reset(self, seed):
+    def reset(self, episode):
         pass
 
     def act(self, observations, present):

@@ -1,6 +1,7 @@
 """An example Python submission for the mixedautonomy leaderboard (see leaderboard/README.md).
 
-The scorer calls ``make_policy(spec)`` once per scenario, then ``policy.reset(seed)`` per episode and
+The scorer calls ``make_policy(spec)`` once per episode (a fresh sandboxed process), then ``policy.reset(episode)`` (an
+opaque episode index, never the seed) and
 ``policy.act(observations, present)`` at every step whose actions apply (inside recovery windows).
 """
 
@@ -14,7 +15,7 @@ class GapKeeper:
         self.low, self.high = spec["accel_bounds"]
         self.features = spec["cav_features"]
 
-    def reset(self, seed):
+    def reset(self, episode):
         pass
 
     def act(self, observations, present):
