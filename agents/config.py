@@ -109,6 +109,13 @@ class TrainConfig:
     init_follow: float = 0.8  # initial probability of FOLLOW (light action 0) in every state
     act_only_on_faults: bool = True  # the env's gate: actions apply only inside recovery windows
     recovery_steps_only: bool = True  # the actor trains on the steps under recovery control only
+    # training episodes: "windows" hands over when the first recovery window opens and ends 20 s after
+    # one closes (env ``episode`` overrides: most collected steps are recovery steps); "full" = whole
+    # episodes. Evaluation always runs whole episodes.
+    episodes: Literal["windows", "full"] = "windows"
+    # training episodes cycle through this many seeds (from 100000 + 1000 x run seed, disjoint from every
+    # evaluation seed) so each seed's fault-free twin is computed once; 0 = a fresh seed every episode
+    seed_pool: int = 64
     checkpoint_every: int = 5  # batches between checkpoints
     eval_episodes: int = 5  # final evaluation episodes
     eval_seed: int = 10_000  # their first seed

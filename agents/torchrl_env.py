@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from pettingzoo.utils.wrappers import BaseParallelWrapper
 from tensordict import TensorDictBase
 from tensordict.nn import set_composite_lp_aggregate
 from torchrl.envs import PettingZooWrapper, RewardSum, TransformedEnv
@@ -58,7 +59,27 @@ class FastPettingZooWrapper(PettingZooWrapper):
         return out
 
 
-def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True) -> TransformedEnv:
+class SeedCycle(BaseParallelWrapper):
+    """Resets without a seed take the next seed of ``seeds`` in turn; an explicit seed (the collector's
+    ``set_seed``, one per worker) is used as given and moves the cycle to position ``seed mod len``,
+    so workers walk the pool from different places. Training cycles through a fixed pool of
+    episodes, so the env's per-seed caches (the fault-free twin) are hit after the first round."""
+
+    def __init__(self, env, seeds: tuple[int, ...]) -> None:
+        super().__init__(env)
+        self._seeds, self._next = tuple(seeds), 0
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            seed = self._seeds[self._next % len(self._seeds)]
+            self._next += 1
+        else:
+            self._next = int(seed) % len(self._seeds)
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True,
+             seeds: tuple[int, ...] = ()) -> TransformedEnv:
     """A scenario as a TorchRL env (numeric infos, episode returns per group).
 
     It also switches on tensordict's composite log-probability aggregation in the calling process:
@@ -67,6 +88,7 @@ def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True) -> Tra
     """
     set_composite_lp_aggregate(True).set()
     wrapper = FastPettingZooWrapper if fast else PettingZooWrapper
-    base = wrapper(env=NumericInfoWrapper(ma.parallel_env(scenario, **overrides)), return_state=False)
+    env = ma.parallel_env(scenario, **overrides)
+    base = wrapper(env=NumericInfoWrapper(SeedCycle(env, seeds) if seeds else env), return_state=False)
     keys = [(g, "reward") for g in base.group_map]
     return TransformedEnv(base, RewardSum(in_keys=keys, out_keys=[(g, "episode_reward") for g, _ in keys]))

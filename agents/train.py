@@ -100,6 +100,17 @@ class RecoveryPPOLoss(ClipPPOLoss):
         return TensorDict(heads, batch_size=adv_shape).unsqueeze(-1)
 
 
+def training_overrides(cfg: TrainConfig) -> dict:
+    """Env overrides of training episodes: the gate, no emission totals (no metric needs them), and
+    with ``episodes = "windows"`` episodes that start when the first window opens and end 20 s after
+    a window closes."""
+    out = {"control": {"actions": "on_faults" if cfg.act_only_on_faults else "always"},
+           "sumo": {"emissions": False}}
+    if cfg.episodes == "windows":
+        out["episode"] = {"start": "at_window", "end": "after_recovery", "margin": 20.0}
+    return out
+
+
 class Trainer:
     """One training run of one scenario."""
 
@@ -110,7 +121,8 @@ class Trainer:
         self.seed, self.out, self.workers, self.quiet = seed, out, workers, quiet
         self.device = resolve_device(device)
         self.scenario = ma.load_scenario(scenario)
-        self.overrides = {"control": {"actions": "on_faults" if cfg.act_only_on_faults else "always"}}
+        self.overrides = training_overrides(cfg)
+        self.seeds = tuple(range(100_000 + 1000 * seed, 100_000 + 1000 * seed + cfg.seed_pool))
         probe = make_env(scenario, self.overrides)
         self.groups = tuple(probe.group_map)
         probe.close()
@@ -143,7 +155,7 @@ class Trainer:
         self.frames = 0
 
     def _collector(self) -> Collector:
-        make = functools.partial(make_env, self.scenario.id, self.overrides)
+        make = functools.partial(make_env, self.scenario.id, self.overrides, seeds=self.seeds)
         per_batch = min(self.cfg.frames_per_batch, self.cfg.frames)
         total = -(-self.cfg.frames // per_batch) * per_batch  # whole batches, at least `frames`
         kwargs = dict(frames_per_batch=per_batch, total_frames=total, policy_device=self.device,
