@@ -1,0 +1,174 @@
+"""pz-study: plans are validated strictly, a tiny study runs end to end and writes every table, plot and
+the claims table, and a resumed study repeats nothing that finished."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents import study
+
+TABLES = ("table01_07_variants", "table04_rq1_overall", "table05_nsr", "table06_rq1_seen", "table08_rq2_unseen",
+          "table09_preservation", "table10_rq2_overall", "table11_ttest", "table12_rq3_emissions",
+          "table_fig10_equity_speed_cv")
+MARKS = {"held", "not held", "contradicted", "n/a"}
+
+# The smallest study that still compares both algos with both references: one family, one seen and one
+# unseen variant, 200 frames, 2 evaluation seeds (figure-eight episodes cost ~0.2-0.6 CPU-s).
+TINY = """
+seen = ["figure_eight_1"]
+unseen = ["figure_eight_unseen"]
+algos = ["ppo-attn", "ppo"]
+train_seeds = [0]
+frames = 200
+eval_seeds = "10000-10001"
+references = ["none", "expert"]
+output = "unused"
+
+[train_config]
+eval_episodes = 1
+"""
+
+
+def _plan(tmp_path: Path, text: str = TINY) -> Path:
+    path = tmp_path / "plan.toml"
+    path.write_text(text)
+    return path
+
+
+def _main(capsys, *args: str) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as exc:
+        study.main(list(args))
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+@pytest.mark.parametrize("edit, key", [
+    (("\nseen = ", "\nseens = "), "'seens'"),
+    (("frames = 200", "frames = 'many'"), "'frames'"),
+    (("frames = 200", "frames = {grid = 100}"), "'frames.grid'"),
+    (('eval_seeds = "10000-10001"', 'eval_seeds = "10001-10000"'), "'eval_seeds'"),
+    (('algos = ["ppo-attn", "ppo"]', 'algos = ["ppo-attn", "dqn"]'), "'algos'"),
+    (('references = ["none", "expert"]', 'references = ["random"]'), "'references'"),
+    (('unseen = ["figure_eight_unseen"]', 'unseen = ["grid_unseen"]'), "'unseen'"),
+    (("train_seeds = [0]", "train_seeds = [true]"), "'train_seeds'"),
+    (("[train_config]", "[cost]\nwarp = 2\n[train_config]"), "'cost.warp'"),
+    (('output = "unused"\n', ""), "'output'"),
+])
+def test_a_bad_plan_is_an_error_naming_the_key(tmp_path, capsys, edit, key):
+    path = _plan(tmp_path, TINY.replace(*edit))
+    with pytest.raises(study.PlanError, match=key):
+        study.load_plan(path)
+    code, _, err = _main(capsys, "--plan", str(path), "--out", str(tmp_path / "out"), "--dry-run")
+    assert code == 2 and key in err and "pz-study: error" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_ray_is_refused_and_shipped_plans_load(capsys):
+    code, _, err = _main(capsys, "--plan", "smoke", "--ray")
+    assert code == 2 and "not available yet: needs the Ray extra (issue 13)" in err
+    smoke = study.load_plan("smoke")
+    assert set(smoke.algos) == {"ppo-attn", "ppo"} and len(set(smoke.families[v] for v in smoke.seen)) >= 2
+    paper = study.load_plan("paper")
+    assert len(paper.seen) == 11 and len(paper.unseen) == 4 and len(paper.eval_seeds) == 50
+    assert paper.references == ("none", "expert")
+    est = study.Study(paper, Path("unused"), workers=2).estimate()
+    assert est["training_runs"] == 22 and est["eval_episodes"] == 3700
+    assert 0 < est["total_cpu_s"] / 2 <= 6 * 3600  # the issue's target: 6 h on the 2 cores
+
+
+def test_statistics_and_marks():
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(1.0, 0.1, 20), rng.normal(0.0, 0.1, 20)
+    one = study.paired_stat(x, y)
+    pooled = study.pooled_stat([(x, y)])
+    assert math.isclose(one.lo, pooled.lo) and math.isclose(one.hi, pooled.hi) and math.isclose(one.p, pooled.p)
+    assert study.verdict(+1, one) == "held" and study.verdict(-1, one) == "contradicted"
+    assert study.verdict(+1, study.paired_stat(x, x + rng.normal(0, 0.1, 20))) in ("not held", "held",
+                                                                                    "contradicted")
+    assert study.verdict(+1, study.paired_stat(x, x)) == "not held"  # identical systems
+    assert study.verdict(+1, study.paired_stat(x[:1], y[:1])) == "n/a"
+    assert study.verdict(+1, study.Stat()) == "n/a"
+    assert study.contiguous([1, 2, 3, 7, 8, 10]) == [(1, 3), (7, 2), (10, 1)]
+
+
+def test_tiny_study_end_to_end_then_resume_repeats_nothing(tmp_path, capsys):
+    plan, out = _plan(tmp_path), tmp_path / "study"
+    code, log, err = _main(capsys, "--plan", str(plan), "--out", str(out), "--workers", "2")
+    assert code == 0, log + err
+    assert "estimate of the whole plan: training 2 runs, 400 frames" in log and "CPU-s" in log
+    assert log.count("[start] train") == 2 and "study CPU so far" in log
+
+    for name in TABLES:
+        for ext in ("md", "csv"):
+            assert (out / "tables" / f"{name}.{ext}").stat().st_size > 0, name
+    assert (out / "tables" / "all_tables.md").is_file()
+    for png in ("family_figure_eight.png", "learning_figure_eight_1.png"):
+        assert (out / "plots" / png).read_bytes()[:4] == b"\x89PNG"
+    evals = sorted(p.relative_to(out / "eval").as_posix() for p in (out / "eval").glob("*/*.jsonl"))
+    assert evals == [f"{v}/{s}.jsonl" for v in ("figure_eight_1", "figure_eight_unseen")
+                     for s in ("expert", "none", "ppo-attn__figure_eight_1__s0", "ppo__figure_eight_1__s0")]
+    records = [json.loads(line) for line in (out / "eval/figure_eight_unseen/ppo__figure_eight_1__s0.jsonl")
+               .read_text().splitlines()]
+    assert [r["seed"] for r in records] == [10000, 10001] and {r["algo"] for r in records} == {"ppo"}
+
+    with (out / "claims.csv").open() as f:
+        claims = {row["key"]: row for row in csv.DictReader(f)}
+    for key in ("rq1_crashes", "rq1_speed", "rq1_ttr", "rq1_te", "rq2_crashes", "rq2_throughput", "rq3_co2"):
+        row = claims[key]
+        assert row["headline"] == "True"
+        for ref in ("ppo", "none", "expert"):
+            assert row[f"ppo-attn_vs_{ref}_verdict"] in MARKS
+    assert claims["rq1_speed"]["paper_pct"] == "71.0" and claims["rq1_speed"]["ppo-attn_vs_ppo_n"] == "2"
+    md = (out / "claims.md").read_text()
+    assert "-86.74%" in md and "+55.90%" in md and "ppo-attn vs none" in md and "ppo-attn vs expert" in md
+
+    cost = json.loads((out / "cost.json").read_text())
+    assert cost["estimate"]["training_runs"] == 2 and cost["total_cpu_s"] > 0
+    tasks = cost["invocations"][0]["tasks"]
+    assert len(tasks) == 6 and all(t["rc"] == 0 and t["cpu_s"] > 0 for t in tasks)
+
+    # refused without --resume; with it, nothing is trained or evaluated again
+    code, _, err = _main(capsys, "--plan", str(plan), "--out", str(out))
+    assert code == 2 and "--resume" in err
+    stamps = {p: p.stat().st_mtime_ns for p in [*out.glob("runs/*/checkpoints/final.pt"), *out.glob("eval/*/*.jsonl")]}
+    assert len(stamps) == 10
+    code, log, err = _main(capsys, "--plan", str(plan), "--out", str(out), "--workers", "2", "--resume")
+    assert code == 0, log + err
+    assert log.count("[skip] train") == 2 and "[start]" not in log
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert len(json.loads((out / "cost.json").read_text())["invocations"]) == 2
+
+    # a different plan does not resume this folder
+    _plan(tmp_path, TINY.replace("frames = 200", "frames = 400"))
+    code, _, err = _main(capsys, "--plan", str(plan), "--out", str(out), "--resume")
+    assert code == 2 and "'frames'" in err
+
+
+def test_a_failed_run_is_reported_and_the_study_goes_on(tmp_path, capsys, monkeypatch):
+    """A pz-train that fails leaves its log's tail on the console, the other work goes on, the tables
+    are written from what finished and the exit status is 1; no evaluation of the missing checkpoint."""
+    real = study.Study.train_task
+
+    def failing(self, run):
+        task = real(self, run)
+        if run.algo == "ppo":
+            task.commands = [[study.sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"]]
+        else:
+            task.commands = [[study.sys.executable, "-c", "pass"]]  # "trains" nothing: no checkpoint
+        return task
+
+    monkeypatch.setattr(study.Study, "train_task", failing)
+    plan = _plan(tmp_path, TINY.replace('references = ["none", "expert"]', "references = []"))
+    code, log, _ = _main(capsys, "--plan", str(plan), "--out", str(tmp_path / "out"))
+    assert code == 1
+    assert "FAILED (exit status 3" in log and "| boom" in log and "FAILED (RuntimeError: pz-train left no" in log
+    assert "2 task(s) failed" in log and "[start] eval" not in log
+    assert not list((tmp_path / "out" / "eval").glob("*/*.jsonl"))
+    assert (tmp_path / "out" / "claims.md").is_file()
+    assert (tmp_path / "out" / "tables" / "table04_rq1_overall.md").is_file()
