@@ -12,11 +12,15 @@ than IDM up to the lane's speed and a safety envelope behind its leader (see
 own speed is lower, where SUMO's cap stays and a residual can only slow it down; 0.0 is no command
 at all, so an all-zeros policy is exactly the nominal run. With ``"absolute"`` it is the CAV's whole
 acceleration as in Flow, capped at SUMO's IDM safe speed (so it can brake but not exceed IDM).
-A light gives 0 (keep) or 1 (switch through yellow). Agents left out of the action dict keep their
-nominal behaviour (SUMO car-following, the light's current state). Wrong shapes or dtypes, NaN/inf
-and unknown agents raise ``ValueError`` or ``TypeError``.
+A light (``control.light_action = "programme"``, the default) gives 0 (follow its programme),
+1 (extend the current green, up to ``max_green``) or 2 (end it, after ``min_green``); with ``"switch"``
+(Flow) 0 keeps and 1 switches through ``yellow_time`` of yellow. Agents left out of the action dict
+keep their nominal behaviour (SUMO car-following, the light's programme). Wrong shapes or dtypes,
+NaN/inf and unknown agents raise ``ValueError`` or ``TypeError`` (:mod:`mixedautonomy_env.actions`).
 
-Every agent gets the shared team reward; episodes truncate at the scenario's horizon.
+Every agent gets the shared team reward; episodes truncate at the scenario's horizon (or, with
+``episode.end = "after_recovery"``, soon after recovery). Recovery windows are judged against the
+episode's fault-free twin, run inside ``reset()`` and cached per seed.
 """
 
 from __future__ import annotations
@@ -150,25 +154,8 @@ class MixedAutonomyEnv(ParallelEnv):
         """
         if options:
             warnings.warn(f"reset options are not used by this environment: {sorted(options)}", stacklevel=2)
-        if seed is not None:
-            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-                raise TypeError(f"reset(seed=...) must be a non-negative integer or None, got "
-                                f"{type(seed).__name__} {seed!r}")
-            if seed < 0:
-                raise ValueError(f"reset(seed=...) must be a non-negative integer or None, got {seed}")
-            seed = int(seed)
-        if seed is not None or self._np_random is None:
-            self._np_random, _ = seeding.np_random(seed)
-        sumo_seed, fault_seed, noise_seed = (int(x) for x in self._np_random.integers(0, 2**31 - 1, 3))
-        if self._sim is not None and not self._sim.in_process and not self._sim.alive:
-            logger.warning("%s: the SUMO worker process had exited; starting a new one", self.config.id)
-            self._sim.close()
-            self._sim = None
-        if not (self._network.net_file.is_file() and self._demand.route_file.is_file()):
-            self._network = build_network(self.config.network)  # same geometry, same cache path
-            self._demand = build_demand(self.config, self._network)
-        if self._sim is None:
-            self._sim = open_simulation()
+        sumo_seed, fault_seed, noise_seed = self._episode_seeds(seed)
+        self._ensure_simulation()
         cfg = self.config
         twin = self._fault_free_twin(sumo_seed, noise_seed) if self._use_twin else None
         self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(),
@@ -199,6 +186,33 @@ class MixedAutonomyEnv(ParallelEnv):
         if cfg.episode.start != "reset":
             obs, infos = self._fast_forward()
         return obs, infos
+
+    def _episode_seeds(self, seed: Any) -> tuple[int, int, int]:
+        """(SUMO, fault, noise) seeds of the next episode, from ``seed`` or the env's generator."""
+        if seed is not None:
+            if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+                raise TypeError(f"reset(seed=...) must be a non-negative integer or None, got "
+                                f"{type(seed).__name__} {seed!r}")
+            if seed < 0:
+                raise ValueError(f"reset(seed=...) must be a non-negative integer or None, got {seed}")
+            seed = int(seed)
+        if seed is not None or self._np_random is None:
+            self._np_random, _ = seeding.np_random(seed)
+        sumo_seed, fault_seed, noise_seed = (int(x) for x in self._np_random.integers(0, 2**31 - 1, 3))
+        return sumo_seed, fault_seed, noise_seed
+
+    def _ensure_simulation(self) -> None:
+        """A live simulation and network/route files on disk: a dead worker is replaced, a deleted
+        cache entry rebuilt."""
+        if self._sim is not None and not self._sim.in_process and not self._sim.alive:
+            logger.warning("%s: the SUMO worker process had exited; starting a new one", self.config.id)
+            self._sim.close()
+            self._sim = None
+        if not (self._network.net_file.is_file() and self._demand.route_file.is_file()):
+            self._network = build_network(self.config.network)  # same geometry, same cache path
+            self._demand = build_demand(self.config, self._network)
+        if self._sim is None:
+            self._sim = open_simulation()
 
     def _fast_forward(self) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Run nominal steps until a window opens or, with ``episode.start = "before_fault"``,
