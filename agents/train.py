@@ -11,8 +11,8 @@ batch's row in ``log.csv`` has the approximate KL, clip fraction, entropy per he
 explained variance, controlled share, the actor's learning rate and the pre-clip gradient norms.
 The run folder gets ``config.json`` (the resolved configs, gamma and lambda included), ``log.csv``
 (TensorBoard events too when installed), ``checkpoints/`` (written atomically, so a crash leaves
-the last one usable), ``policy.pt2`` (``torch.export``) and ``eval.jsonl`` (the final evaluation on
-fixed seeds).
+the last one usable), ``policy.pt2`` (``torch.export``), ``curves.png`` (the logged quantities
+against frames) and ``eval.jsonl`` (the final evaluation on fixed seeds).
 """
 
 from __future__ import annotations
@@ -414,10 +414,12 @@ def train(args: argparse.Namespace) -> Path:
     torch.set_num_threads(1)
     trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet)
     final = trainer.run()
+    from agents.curves import write_curves
     from agents.evaluate import evaluate, summary_table, write_records
     from agents.export import export_policy
 
     export_policy(final, out / "policy.pt2")
+    write_curves(out)
     seeds = range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes)
     records = evaluate(final, [args.scenario], seeds, device=args.device)
     write_records(records, out / "eval.jsonl")

@@ -56,7 +56,7 @@ def test_run_folder_holds_config_log_checkpoints_policy_and_eval(trained):
     assert config["scenario"]["id"] == "figure_eight_1" and config["train"]["frames"] == 900
     rows = (trained / "log.csv").read_text().splitlines()
     assert rows[0].startswith("batch,frames,fps") and len(rows) == 1 + 3
-    for name in ("checkpoints/final.pt", "checkpoints/last.pt", "policy.pt2", "eval.jsonl"):
+    for name in ("checkpoints/final.pt", "checkpoints/last.pt", "policy.pt2", "eval.jsonl", "curves.png"):
         assert (trained / name).is_file(), name
     record = json.loads((trained / "eval.jsonl").read_text().splitlines()[0])
     assert record["scenario"] == "figure_eight_1" and "ttr_s" in record and "crashes" in record
