@@ -513,7 +513,7 @@ class Study:
                 t.unlink(missing_ok=True)
 
         def finish() -> None:
-            from mixedautonomy_env.compare import load_records
+            from agents.compare import load_records
 
             records = [r for t in tmp_files for r in load_records(t)]
             for v in variants:
@@ -801,7 +801,7 @@ def _measured_rates(invocations: list[dict]) -> dict[str, Any]:
 def load_results(plan: Plan, out: Path) -> dict[tuple[str, str], dict[int, dict[str, float]]]:
     """(system, variant) -> evaluation seed -> metric -> value, systems being the plan's algos (the mean
     over their checkpoints that apply to the variant) and references."""
-    from mixedautonomy_env.compare import load_records
+    from agents.compare import load_records
 
     def read(system: str, variant: str) -> list[dict]:
         path = out / "eval" / variant / f"{system}.jsonl"
@@ -1227,7 +1227,7 @@ def equity_table(rep: Report) -> Table:
                   "Flow equity (eq. 15) = 100 x inflow of the subject / inflow of the other system, with the 95% "
                   "interval of the paired inflow difference scaled the same way; speed CV = std / mean of speeds "
                   "over all vehicle-steps (lower is more uniform).")
-    from mixedautonomy_env.compare import compare
+    from agents.compare import compare
 
     for v in rep.plan.variants:
         md: dict[str, str] = {"variant": v}
@@ -1239,7 +1239,7 @@ def equity_table(rep: Report) -> Table:
             st = rep.pair(a, b, v, "inflow_vph")
             eq = 100.0 + st.change_pct if math.isfinite(st.change_pct) else math.nan
             recs_a, recs_b = _as_records(rep, a, v), _as_records(rep, b, v)
-            if recs_a and recs_b:  # eq. 15 as mixedautonomy_env.compare computes it (the same pairs)
+            if recs_a and recs_b:  # eq. 15 as agents.compare computes it (the same pairs)
                 with warnings.catch_warnings():  # its t-test warns on (near-)identical inflows
                     warnings.simplefilter("ignore", RuntimeWarning)
                     eq = compare(recs_a, recs_b, ("inflow_vph",))["summary"]["flow_equity_pct"]

@@ -35,8 +35,8 @@ for sid in $SCENARIOS; do
     pz-eval "$run/checkpoints/final.pt" --scenario "$sid" "$unseen" --episodes "$EPISODES" --seed "$SEED" \
       --out "$run/eval$EPISODES.jsonl" > "$run/eval$EPISODES.txt"
     for other in none expert; do
-      python -m mixedautonomy_env.compare "$run/eval$EPISODES.jsonl" "$ref/$other.jsonl" > "$run/vs_$other.txt"
+      python -m agents.compare "$run/eval$EPISODES.jsonl" "$ref/$other.jsonl" > "$run/vs_$other.txt"
     done
   done
-  python -m mixedautonomy_env.compare "$ref/expert.jsonl" "$ref/none.jsonl" > "$ref/expert_vs_none.txt"
+  python -m agents.compare "$ref/expert.jsonl" "$ref/none.jsonl" > "$ref/expert_vs_none.txt"
 done

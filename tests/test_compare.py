@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mixedautonomy_env.compare import compare, format_table, load_records, main
+from agents.compare import compare, format_table, load_records, main
 
 
 def records(values: dict[str, list[float]], scenario: str = "merge_0") -> list[dict]:

@@ -5,7 +5,7 @@ Each record is one episode: ``{"scenario": ..., "seed": ..., <metric>: value, ..
 the percentage change (new - ref) / |ref| x 100 and a paired t-test (scipy), plus the paper's
 throughput improvement (eq. 13, on outflow) and flow equity (eq. 15, on inflow). Usage::
 
-    python -m mixedautonomy_env.compare NEW.jsonl REF.jsonl [--scenario ID ...]
+    python -m agents.compare NEW.jsonl REF.jsonl [--scenario ID ...]
 """
 
 from __future__ import annotations
