@@ -14,7 +14,6 @@ crash of the scorer; nothing else in the database is affected.
 from __future__ import annotations
 
 import contextlib
-import math
 import multiprocessing
 import shutil
 import tempfile
@@ -32,18 +31,16 @@ from leaderboard.sandbox import Jail, PolicyWorker, jail
 from leaderboard.stats import composite
 from leaderboard.submission import Submission, SubmissionError, folder_digest, load_submission, stage
 from leaderboard.suite import Suite, load_suite
-from mixedautonomy_env.config import ConfigError, config_to_dict, merge_tables
+from mixedautonomy_env.config import ConfigError, merge_tables
 from mixedautonomy_env.networks import cache_root
 from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
+from mixedautonomy_env.protocol import evaluation_overrides
 
 
 def env_overrides(suite: Suite, scenario: str) -> dict[str, Any]:
-    """The scenario's default faults plus the suite's noise, the gate, and the suite's own overrides."""
-    faults = config_to_dict(ma.load_scenario(scenario))["faults"]
-    if suite.noise > 0:
-        faults.append({"kind": "sensor_noise", "duration": math.inf, "sigma": suite.noise})
-    base = {"faults": faults, "control": {"actions": "on_faults"}}
-    return merge_tables(base, suite.overrides.get(scenario, {}))
+    """The evaluation protocol's overrides (default faults, the suite's noise, the gate) plus the suite's
+    own overrides for the scenario."""
+    return merge_tables(evaluation_overrides(scenario, suite.noise, "on_faults"), suite.overrides.get(scenario, {}))
 
 
 def policy_spec(env: ma.MixedAutonomyEnv) -> dict[str, Any]:
