@@ -30,7 +30,7 @@ from agents.checkpoint import CheckpointError, actor_from_checkpoint, load_check
 from agents.policy import ExportablePolicy, actions_from_tensors, observations_to_tensors
 from mixedautonomy_env.config import ConfigError
 from mixedautonomy_env.experts import expert_for
-from mixedautonomy_env.protocol import evaluation_overrides
+from mixedautonomy_env.protocol import Policy, evaluation_overrides, run_episode
 
 SUMMARY = ("crashes", "ttr_s", "nsr", "unrecovered", "mean_speed_kmh", "outflow_vph", "co2_g_per_km",
            "episode_return")
@@ -50,36 +50,16 @@ class CheckpointPolicy:
         return actions_from_tensors(accel.cpu(), switch.cpu(), n_cav, n_tl)
 
 
-class ExpertPolicy:
-    """The env package's expert reference in pz-eval's policy form."""
-
-    def __init__(self, env: ma.MixedAutonomyEnv) -> None:
-        self.expert = expert_for(env)
-
-    def __call__(self, obs: dict[str, np.ndarray], n_cav: int, n_tl: int) -> dict:
-        return self.expert(obs)
-
-
-def eval_overrides(scenario: str, noise: float, actions: str) -> dict:
-    """The evaluation protocol's overrides (``mixedautonomy_env.protocol.evaluation_overrides``)."""
-    return evaluation_overrides(scenario, noise, actions)
-
-
-def run_episode(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, seed: int,
-                frames: list | None = None) -> dict[str, float]:
-    """One episode; returns its metrics. ``frames`` collects rgb frames (every few steps)."""
-    obs, _ = env.reset(seed=seed)
+def episode_policy(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, expert: bool) -> Policy | None:
+    """The policy in the protocol's form (observations -> actions) for one env: a checkpoint's, the
+    expert reference's, or None (no recovery)."""
+    if expert:
+        return expert_for(env)
+    if policy is None:
+        return None
     n_cav = env.config.control.cav_slots
     n_tl = len(env.possible_agents) - n_cav
-    every = max(1, env.config.horizon // 150)
-    step, infos = 0, {}
-    while env.agents:
-        actions = policy(obs, n_cav, n_tl) if policy is not None else {}
-        obs, _, _, _, infos = env.step(actions)
-        if frames is not None and step % every == 0:
-            frames.append(env.render())  # a red border marks open fault windows
-        step += 1
-    return dict(next(iter(infos.values()))["episode"])
+    return lambda obs: policy(obs, n_cav, n_tl)
 
 
 def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Iterable[int], *,
@@ -97,12 +77,11 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
             raise CheckpointError(f"{checkpoint} was trained on the {state['family']} family ({state['scenario']});"
                                   f" it cannot drive {sid} ({cfg.family})")
         env = ma.parallel_env(sid, render_mode="rgb_array" if render else None,
-                              **eval_overrides(sid, noise, "on_faults" if policy or expert else "never"))
-        if expert:
-            policy = ExpertPolicy(env)
+                              **evaluation_overrides(sid, noise, "on_faults" if policy or expert else "never"))
+        act = episode_policy(env, policy, expert)
         for i, seed in enumerate(seeds):
             frames = [] if render is not None and not records and i == 0 else None
-            metrics = run_episode(env, policy, seed, frames)
+            metrics = run_episode(env, act, seed, frames)
             if frames:
                 save_gif(frames, render, env.metadata["render_fps"])
             name = state["algo"] if state else "expert" if expert else "none"

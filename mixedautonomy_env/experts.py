@@ -38,7 +38,7 @@ _TL = {name: i for i, name in enumerate(LIGHT_FEATURES)}
 class ExpertParams:
     """Rule parameters (units in the names)."""
 
-    min_green_s: float = 8.0  # the light may not end a green earlier (the env enforces its own too)
+    min_green_s: float = 8.0  # the light may not end a green earlier (expert_for: the env's control.min_green)
     switch_margin_veh: float = 5.0  # red queue - green queue (vehicles) that ends a green
     brake_closing_mps: float = 4.0  # closing speed on the leader (m/s) that starts early braking ...
     brake_time_s: float = 4.0  # ... when the leader is within this many seconds at the closing speed
@@ -103,6 +103,6 @@ class Expert:
 
 
 def expert_for(env) -> Expert:
-    """The expert for an env (its action bounds)."""
+    """The expert for an env: its action bounds and its lights' minimum green."""
     c = env.config.control
-    return Expert(max_accel=c.max_accel, max_decel=c.max_decel)
+    return Expert(ExpertParams(min_green_s=c.min_green), max_accel=c.max_accel, max_decel=c.max_decel)

@@ -28,11 +28,17 @@ def evaluation_overrides(scenario: str, noise: float = PAPER_NOISE, actions: str
     return {"faults": faults, "control": {"actions": actions}}
 
 
-def run_episode(env: ma.MixedAutonomyEnv, policy: Policy | None, seed: int) -> dict[str, Any]:
+def run_episode(env: ma.MixedAutonomyEnv, policy: Policy | None, seed: int,
+                frames: list | None = None) -> dict[str, Any]:
     """One episode from ``reset(seed)``; returns its metrics (the env's episode summary). The policy is
-    asked only while a recovery window is open (the gate would ignore its actions otherwise)."""
+    asked only while a recovery window is open (the gate would ignore its actions otherwise).
+    ``frames`` collects rgb frames (``render_mode="rgb_array"``), about 150 per episode."""
     obs, infos = env.reset(seed=seed)
+    every, step = max(1, env.config.horizon // 150), 0
     while env.agents:
         active = policy is not None and next(iter(infos.values()))["fault_active"]
         obs, _, _, _, infos = env.step(policy(obs) if active else {})
+        if frames is not None and step % every == 0:
+            frames.append(env.render())  # a red border marks open fault windows
+        step += 1
     return dict(env.last_episode)
