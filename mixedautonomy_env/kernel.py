@@ -16,6 +16,7 @@ import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
+from itertools import compress
 from typing import Any, NamedTuple
 from xml.etree import ElementTree
 
@@ -284,6 +285,7 @@ class Kernel:
         self._allowed, self._decel = f("vehicle", "getAllowedSpeed"), f("vehicle", "getDecel")
         self._lane_count = f("lane", "getLastStepVehicleNumber")
         self._without_traci = f("vehicle", "getSpeedWithoutTraCI")
+        self._time = f("simulation", "getTime")
         self._slow_speed = 0.0
         self._noise = np.random.default_rng(0)
         self.sumo_seconds = 0.0  # wall time spent inside SUMO's own step, for benchmarks
@@ -660,44 +662,60 @@ class Kernel:
                 self._cavs[vid] = None
 
     def _snapshot(self, departed, arrived, collisions, removed=()) -> Snapshot:
-        k = self._k
+        """The full snapshot after a step. Each vehicle's speed is read once (the CAVs', leaders' and
+        followers' speeds come from the same read), and per-vehicle Python work is kept to the CAVs
+        and the slow vehicles."""
         ids = self._ids()
-        speed_fn = self._speed
-        speed = np.fromiter(map(speed_fn, ids), float, len(ids))
+        speeds = list(map(self._speed, ids))
+        speed = np.array(speeds, dtype=float)
+        cav_ids: tuple[str, ...] = ()
+        lanes: list[str] = []
+        leaders: list[str] = []
+        followers: list[str] = []
+        c_speed, c_pos, l_speed, l_gap, f_speed, f_gap = [], [], [], [], [], []
         if self._cavs:
-            present = set(ids)
-            for vid in [v for v in self._cavs if v not in present]:
+            row = dict(zip(ids, range(len(ids))))
+            for vid in [v for v in self._cavs if v not in row]:
                 del self._cavs[vid]
-        cav_ids = tuple(self._cavs)
-        n = len(cav_ids)
-        c_speed, c_pos = np.empty(n), np.empty(n)
-        l_speed, l_gap = np.zeros(n), np.full(n, np.inf)
-        f_speed, f_gap = np.zeros(n), np.full(n, np.inf)
-        lanes, leaders, followers = [], [], []
-        min_gap = self._min_gap_of
-        for i, vid in enumerate(cav_ids):
-            c_speed[i] = speed_fn(vid)
-            c_pos[i] = self._lane_pos(vid)
-            lanes.append(self._lane_id(vid))
-            lead, gap = self._leader(vid, LOOKAHEAD)
-            leaders.append(lead)
-            if lead:
-                l_speed[i], l_gap[i] = speed_fn(lead), gap + min_gap(vid)
-            fol, gap = self._follower(vid, LOOKAHEAD)
-            followers.append(fol)
-            if fol:
-                f_speed[i], f_gap[i] = speed_fn(fol), gap + min_gap(fol)
+            cav_ids = tuple(self._cavs)
+            lane_pos, lane_id, leader, follower = self._lane_pos, self._lane_id, self._leader, self._follower
+            gaps, speed_of, inf = self._gaps, self._speed, math.inf
+            for vid in cav_ids:
+                c_speed.append(speeds[row[vid]])
+                c_pos.append(lane_pos(vid))
+                lanes.append(lane_id(vid))
+                lead, gap = leader(vid, LOOKAHEAD)
+                leaders.append(lead)
+                if lead:
+                    i = row.get(lead)
+                    l_speed.append(speeds[i] if i is not None else speed_of(lead))
+                    own = gaps.get(vid)
+                    l_gap.append(gap + (own if own is not None else self._min_gap_of(vid)))
+                else:
+                    l_speed.append(0.0)
+                    l_gap.append(inf)
+                fol, gap = follower(vid, LOOKAHEAD)
+                followers.append(fol)
+                if fol:
+                    i = row.get(fol)
+                    f_speed.append(speeds[i] if i is not None else speed_of(fol))
+                    theirs = gaps.get(fol)
+                    f_gap.append(gap + (theirs if theirs is not None else self._min_gap_of(fol)))
+                else:
+                    f_speed.append(0.0)
+                    f_gap.append(inf)
         lights = self.info.lights if self.info else ()
         states = tuple(map(self._tl_state, lights))
         edges = self._approach_edges
-        halt = np.fromiter(map(self._e_halting, edges), float, len(edges)).reshape(len(lights), 4)
-        aspeed = np.fromiter(map(self._e_speed, edges), float, len(edges)).reshape(len(lights), 4)
-        slow_ids = tuple(ids[i] for i in np.flatnonzero(speed < self._slow_speed))
+        halt = np.array(list(map(self._e_halting, edges)), dtype=float).reshape(len(lights), 4)
+        aspeed = np.array(list(map(self._e_speed, edges)), dtype=float).reshape(len(lights), 4)
+        slow_ids = tuple(compress(ids, (speed < self._slow_speed).tolist()))
         return Snapshot(
-            k.simulation.getTime(), ids, speed, cav_ids, c_speed, tuple(lanes), c_pos,
-            tuple(leaders), l_speed, l_gap, tuple(followers), f_speed, f_gap, states, halt, aspeed,
-            departed, arrived, collisions, max(self._expected() - len(ids), 0),
-            slow_ids, tuple(map(self._lane_id, slow_ids)), removed,
+            self._time(), ids, speed, cav_ids, np.array(c_speed, dtype=float), tuple(lanes),
+            np.array(c_pos, dtype=float), tuple(leaders), np.array(l_speed, dtype=float),
+            np.array(l_gap, dtype=float), tuple(followers), np.array(f_speed, dtype=float),
+            np.array(f_gap, dtype=float), states, halt, aspeed, departed, arrived, collisions,
+            max(self._expected() - len(ids), 0), slow_ids, tuple(map(self._lane_id, slow_ids)), removed,
         )
 
     def _min_gap_of(self, vid: str) -> float:
