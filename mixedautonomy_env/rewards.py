@@ -7,6 +7,7 @@ Pure functions of speeds, headways, arrival and crash counts; :func:`team_reward
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -21,11 +22,14 @@ def desired_velocity(speeds: np.ndarray, target: float) -> float:
 
     r = max(||target * 1|| - ||v - target||, 0) / ||target * 1||, and 0 with no vehicles.
     """
+    speeds = np.asarray(speeds, dtype=float)
     n = len(speeds)
-    if n == 0 or np.any(speeds < -100):
+    if n == 0 or (speeds < -100).any():
         return 0.0
-    best = target * np.sqrt(n)
-    return float(max(best - np.linalg.norm(speeds - target), 0.0) / (best + EPS))
+    best = target * math.sqrt(n)
+    d = speeds - target
+    norm = math.sqrt(float(d.dot(d)))  # np.linalg.norm's own formula for a 1-D float array
+    return max(best - norm, 0.0) / (best + EPS)
 
 
 def headway_penalty(speeds: np.ndarray, gaps: np.ndarray, threshold: float) -> float:
@@ -41,18 +45,23 @@ class OutflowWindow:
         self.steps = max(1, round(window / step_length))
         self.seconds = self.steps * step_length
         self._counts: deque[int] = deque(maxlen=self.steps)
+        self._total = 0  # sum of _counts, kept as arrivals enter and leave the window
 
     def reset(self) -> None:
         self._counts.clear()
+        self._total = 0
 
     def add(self, arrivals: int) -> float:
         """Record this step's arrivals; return the outflow over the window in veh/h."""
+        if len(self._counts) == self.steps:
+            self._total -= self._counts[0]
         self._counts.append(arrivals)
+        self._total += arrivals
         return self.vph()
 
     def vph(self) -> float:
         """The outflow over the window in veh/h, as of the last recorded step."""
-        return 3600.0 * sum(self._counts) / self.seconds
+        return 3600.0 * self._total / self.seconds
 
 
 def relative_gap(speed: float, twin_speed: float) -> float:
