@@ -16,6 +16,8 @@ south, east and north approaches.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from mixedautonomy_env.kernel import LOOKAHEAD, NetworkInfo, Snapshot
@@ -33,32 +35,53 @@ TIME_SCALE = 60.0  # s
 QUEUE_SCALE = 40.0  # vehicles
 
 
-def lane_features(net: NetworkInfo) -> dict[str, tuple[float, float, float]]:
+@dataclass(frozen=True)
+class LaneTable:
+    """Per-lane observation constants, read once per network: ``values[index[lane]]`` is the lane's
+    (speed limit / SPEED_SCALE, length in m, lane position across the road in 0..1)."""
+
+    index: dict[str, int]
+    values: np.ndarray  # [lanes, 3] float64
+
+    def __getitem__(self, lane: str) -> tuple[float, float, float]:
+        return tuple(self.values[self.index[lane]].tolist())
+
+
+def lane_features(net: NetworkInfo) -> LaneTable:
     """Per lane: speed limit (scaled), length (m) and lane position across the road (0..1)."""
-    return {lane: (info.max_speed / SPEED_SCALE, info.length, info.index / max(info.edge_lanes - 1, 1))
-            for lane, info in net.lanes.items()}
+    rows = [(info.max_speed / SPEED_SCALE, info.length, info.index / max(info.edge_lanes - 1, 1))
+            for info in net.lanes.values()]
+    return LaneTable({lane: i for i, lane in enumerate(net.lanes)}, np.array(rows, dtype=float).reshape(-1, 3))
 
 
-def cav_observations(snap: Snapshot, slot_rows: np.ndarray, lanes: dict[str, tuple[float, float, float]]
-                     ) -> np.ndarray:
+_NEIGHBOUR_CAP = np.array([np.inf, np.inf, GAP_SCALE, np.inf, GAP_SCALE])[:, None]  # gaps capped at GAP_SCALE
+_NEIGHBOUR_SCALE = np.array([SPEED_SCALE, SPEED_SCALE, GAP_SCALE, SPEED_SCALE, GAP_SCALE])[:, None]
+
+
+def cav_observations(snap: Snapshot, slot_rows: np.ndarray, lanes: LaneTable) -> np.ndarray:
     """[n_slots, 9] float32 observations; ``slot_rows[i]`` is slot i's row in the snapshot's CAV
-    arrays, or -1 for an empty slot (all zeros)."""
+    arrays, or -1 for an empty slot (all zeros).
+
+    Computed in float64 as a few column blocks over the used slots (one numpy call per block, not
+    per feature or per CAV), then cast to float32 and clipped to [0, 1].
+    """
     out = np.zeros((len(slot_rows), len(CAV_FEATURES)), dtype=np.float32)
-    used = np.flatnonzero(slot_rows >= 0)
-    if not len(used):
-        return out
+    used = slot_rows >= 0
     rows = slot_rows[used]
-    lane = np.array([lanes[snap.cav_lane[r]] for r in rows]).reshape(-1, 3)
-    out[used, 0] = snap.cav_speed[rows] / SPEED_SCALE
-    out[used, 1] = snap.cav_leader_speed[rows] / SPEED_SCALE
-    out[used, 2] = np.minimum(snap.cav_leader_gap[rows], GAP_SCALE) / GAP_SCALE
-    out[used, 3] = snap.cav_follower_speed[rows] / SPEED_SCALE
-    out[used, 4] = np.minimum(snap.cav_follower_gap[rows], GAP_SCALE) / GAP_SCALE
-    out[used, 5] = lane[:, 0]
-    out[used, 6] = (lane[:, 1] - snap.cav_lane_pos[rows]) / DIST_SCALE
-    out[used, 7] = lane[:, 2]
-    out[used, 8] = 1.0
-    return np.clip(out, 0.0, 1.0, out=out)
+    if not len(rows):
+        return out
+    index, cav_lane = lanes.index, snap.cav_lane
+    lane = lanes.values[[index[cav_lane[r]] for r in rows.tolist()]]
+    neighbours = np.array((snap.cav_speed, snap.cav_leader_speed, snap.cav_leader_gap,
+                           snap.cav_follower_speed, snap.cav_follower_gap))[:, rows]
+    block = np.empty((len(CAV_FEATURES), len(rows)))
+    block[:5] = np.minimum(neighbours, _NEIGHBOUR_CAP) / _NEIGHBOUR_SCALE
+    block[5] = lane[:, 0]
+    block[6] = (lane[:, 1] - snap.cav_lane_pos[rows]) / DIST_SCALE
+    block[7] = lane[:, 2]
+    block[8] = 1.0
+    out[used] = block.T
+    return out.clip(0.0, 1.0, out=out)
 
 
 def light_observations(snap: Snapshot, lights: LightController) -> np.ndarray:
@@ -70,4 +93,4 @@ def light_observations(snap: Snapshot, lights: LightController) -> np.ndarray:
     out[:, 2] = lights.yellow
     out[:, 3:7] = snap.approach_halting / QUEUE_SCALE
     out[:, 7:11] = snap.approach_speed / SPEED_SCALE
-    return np.clip(out, 0.0, 1.0, out=out)
+    return out.clip(0.0, 1.0, out=out)
