@@ -25,6 +25,7 @@ from mixedautonomy_env.config import Detectors as DetectorConfig
 from mixedautonomy_env.kernel import NetworkInfo, Snapshot
 
 DETECTIONS = ("crash", "slow_vehicle", "throughput_drop", "stuck_light")
+_HELD_CACHE = 4096  # memoised (lane, light states) -> held entries kept at most
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,7 @@ class FaultDetectors:
         n = max(1, round(cfg.throughput_window / step_length))
         self._window: deque[int] = deque(maxlen=n)
         self._window_s = n * step_length
+        self._held_cache: dict[tuple[str, str | tuple[str, ...]], bool] = {}  # (lane, its lights' states) -> held
         self.reset()
 
     def reset(self) -> None:
@@ -65,15 +67,24 @@ class FaultDetectors:
         self._fired_slow: set[str] = set()
         self._crashed: set[frozenset[str]] = set()
         self._window.clear()
+        self._window_sum = 0  # sum of _window
         self._dropping = False
         self._light_since: list[tuple[str, float]] = []  # per light: (state, episode time it was first seen)
         self._fired_lights: set[int] = set()
 
     def _held_by_light(self, lane: str, states: tuple[str, ...]) -> bool:
+        """Whether every signal of ``lane``'s light links is red or yellow (memoised per lane and
+        signal strings of its lights: a programme has a handful of states)."""
         lights = self._red.get(lane)
         if not lights:
             return False
-        return all(states[i][k] in "rRyYu" for i, links in lights for k in links)
+        key = (lane, states[lights[0][0]] if len(lights) == 1 else tuple(states[i] for i, _ in lights))
+        held = self._held_cache.get(key)
+        if held is None:
+            if len(self._held_cache) >= _HELD_CACHE:
+                self._held_cache.clear()
+            held = self._held_cache[key] = all(states[i][k] in "rRyYu" for i, links in lights for k in links)
+        return held
 
     def step(self, t: float, snap: Snapshot, lights_held: bool = False) -> tuple[list[FaultEvent], bool]:
         """Events that fired in the step that ended at episode time ``t`` (s), and whether any
@@ -126,16 +137,17 @@ class FaultDetectors:
         spells: dict[str, tuple[bool, float]] = {}
         held_lanes: dict[str, bool] = {}
         active = False
+        previous, start, states = self._slow_since.get, t - self._dt, snap.light_state
+        red_limit, slow_limit = cfg.red_wait_limit - 1e-9, cfg.slow_time - 1e-9
         for vid, lane in zip(snap.slow_ids, snap.slow_lanes):
             held = held_lanes.get(lane)
             if held is None:
-                held = held_lanes[lane] = self._held_by_light(lane, snap.light_state)
-            was_held, since = self._slow_since.get(vid, (held, t - self._dt))
-            if was_held != held:
-                since = t - self._dt
+                held = held_lanes[lane] = self._held_by_light(lane, states)
+            spell = previous(vid)
+            since = start if spell is None or spell[0] != held else spell[1]
             spells[vid] = (held, since)
             slow_for = t - since
-            if slow_for >= (cfg.red_wait_limit if held else cfg.slow_time) - 1e-9:
+            if slow_for >= (red_limit if held else slow_limit):
                 active = True
                 if vid not in self._fired_slow:
                     self._fired_slow.add(vid)
@@ -147,12 +159,16 @@ class FaultDetectors:
         return active
 
     def _throughput(self, t: float, snap: Snapshot, events: list[FaultEvent]) -> bool:
-        self._window.append(len(snap.arrived))
+        window, arrived = self._window, len(snap.arrived)
+        if len(window) == window.maxlen:
+            self._window_sum -= window[0]
+        window.append(arrived)
+        self._window_sum += arrived
         cfg = self.cfg
-        if cfg.reference_outflow <= 0 or t < cfg.throughput_after or len(self._window) < self._window.maxlen:
+        if cfg.reference_outflow <= 0 or t < cfg.throughput_after or len(window) < window.maxlen:
             self._dropping = False
             return False
-        outflow = 3600.0 * sum(self._window) / self._window_s
+        outflow = 3600.0 * self._window_sum / self._window_s
         dropping = outflow < cfg.throughput_fraction * cfg.reference_outflow
         if dropping and not self._dropping:
             events.append(FaultEvent("throughput_drop", t, "network", (),
