@@ -166,6 +166,7 @@ class MixedAutonomyEnv(ParallelEnv):
         for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
                      self._metrics):
             part.reset()
+        self._slot_cavs: tuple[str, ...] | None = None  # the CAV ids the slot rows were computed for
         self._recovery.reset(twin)
         self._injectors.reset(np.random.default_rng(fault_seed))
         self.fault_log = []
@@ -251,8 +252,9 @@ class MixedAutonomyEnv(ParallelEnv):
             light_states, light_programs, timing = {}, {}, PhaseCommands({}, ())
         elif self._programme:
             light_states, light_programs = {}, {self._lights.layout.ids[i]: "0" for i in faults.released}
-            timing = programme_commands(light if under_control else np.zeros(self._n_tl, np.int64), self._lights,
-                                        faults.frozen, cfg.control.min_green, cfg.control.max_green, dt)
+            timing = (programme_commands(light, self._lights, faults.frozen, cfg.control.min_green,
+                                         cfg.control.max_green, dt)
+                      if under_control else _NO_TIMING)  # not under control: every light follows its programme
         else:
             light_states, light_programs = self._light_commands(under_control, light == 1, faults.frozen,
                                                                 faults.released)
@@ -267,8 +269,8 @@ class MixedAutonomyEnv(ParallelEnv):
         t = self._t * self.config.step_length
         events, active = self._detectors.step(t, snap, self._lights_held)
         self.fault_log.extend(events)
-        if len(snap.speed):
-            self._mean_speed = float(snap.speed.mean())
+        if len(snap.speed):  # np.mean's own formula (pairwise sum / count), without its wrapper
+            self._mean_speed = float(snap.speed.sum()) / len(snap.speed)
         self._recovery.step(t, self._mean_speed, events[0].kind if events else None, active)
         return events
 
@@ -458,7 +460,11 @@ class MixedAutonomyEnv(ParallelEnv):
 
 
     def _update_slots(self, snap: Snapshot) -> np.ndarray:
-        self._rows = SlotTable.rows(self._slots.update(snap.cav_ids), snap.cav_ids)
+        """Each CAV slot's row in the snapshot's CAV arrays (-1 empty); unchanged CAVs (the same ids
+        in the same order as last step) keep the slots and rows, so they are not recomputed."""
+        if snap.cav_ids != self._slot_cavs:
+            self._rows = SlotTable.rows(self._slots.update(snap.cav_ids), snap.cav_ids)
+            self._slot_cavs = snap.cav_ids
         return self._rows
 
     def _observe(self, snap: Snapshot, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -491,6 +497,7 @@ class MixedAutonomyEnv(ParallelEnv):
                     "reward_terms": terms} for a, p in zip(self.possible_agents, present)}
 
 
+_NO_TIMING = PhaseCommands({}, ())  # no change to any light programme's timing
 TWIN_CACHE = 256  # fault-free twins kept per env (one per SUMO seed; ~16 kB each at 1000 steps)
 
 
