@@ -29,7 +29,7 @@ import dataclasses
 import logging
 import warnings
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -48,19 +48,22 @@ from mixedautonomy_env.config import (
     merge_tables,
     validate_scenario,
 )
-from mixedautonomy_env.demand import build_demand, vehicle_types
+from mixedautonomy_env.demand import Demand, build_demand, vehicle_types
 from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
-from mixedautonomy_env.families import StateInputs
+from mixedautonomy_env.families import State, StateInputs
 from mixedautonomy_env.faults import Injection, Injectors
 from mixedautonomy_env.kernel import CarFollowing, NetworkInfo, Snapshot, StepRequest
 from mixedautonomy_env.lights import LightController, LightLayout, PhaseCommands, programme_commands
 from mixedautonomy_env.metrics import EpisodeMetrics, fuel_density
-from mixedautonomy_env.networks import build_network
+from mixedautonomy_env.networks import BuiltNetwork, build_network
 from mixedautonomy_env.recovery import RecoveryTracker, Twin
 from mixedautonomy_env.rewards import OutflowWindow, relative_gap, team_reward
 from mixedautonomy_env.scenarios import load_scenario
-from mixedautonomy_env.simulation import open_simulation
+from mixedautonomy_env.simulation import Simulation, open_simulation
 from mixedautonomy_env.slots import SlotTable
+
+if TYPE_CHECKING:
+    from mixedautonomy_env.render import Renderer
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +108,9 @@ class MixedAutonomyEnv(ParallelEnv):
         self._info: NetworkInfo | None = None
         self._np_random: np.random.Generator | None = None
         self._slots = SlotTable(self._n_cav)
+        self._rows = np.full(self._n_cav, -1, dtype=np.int64)  # each slot's row in the snapshot's CAV arrays
+        self._rows.flags.writeable = False
+        self._slot_cavs: tuple[str, ...] | None = None  # the CAV ids the slot rows were computed for
         self._outflow = OutflowWindow(cfg.reward.outflow_window, cfg.step_length)
         self._outflow_state = OutflowWindow(10.0, cfg.step_length)  # Flow's bottleneck state: last 10 s
         main = spec.routes.get(spec.entries.get("main", ""), ())
@@ -158,7 +164,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._ensure_simulation()
         cfg = self.config
         twin = self._fault_free_twin(sumo_seed, noise_seed) if self._use_twin else None
-        self._info = self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(),
+        self._info = self._sim.start(self.sumo_args(sumo_seed), self._demand.modes, self._approaches(),
                                      cfg.sim_step, (self._episode_start, self._episode_end),
                                      cfg.detectors.slow_speed, noise_seed, self._car_following, cfg.sumo.emissions)
         if self._lights is None:
@@ -166,7 +172,7 @@ class MixedAutonomyEnv(ParallelEnv):
         for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
                      self._metrics):
             part.reset()
-        self._slot_cavs: tuple[str, ...] | None = None  # the CAV ids the slot rows were computed for
+        self._slot_cavs = None
         self._recovery.reset(twin)
         self._injectors.reset(np.random.default_rng(fault_seed))
         self.fault_log = []
@@ -318,6 +324,105 @@ class MixedAutonomyEnv(ParallelEnv):
         ``reward.twin_gap_weight`` uses it)."""
         return self._recovery.twin
 
+    # -- read-only views (tests, benchmarks, diagnostics); none of them changes the episode ------
+    @property
+    def simulation(self) -> Simulation | None:
+        """The simulation this env drives (None before the first reset and after close): an
+        :class:`~mixedautonomy_env.simulation.InProcessSimulation` (``.kernel`` is the
+        :class:`~mixedautonomy_env.kernel.Kernel`) or a
+        :class:`~mixedautonomy_env.simulation.WorkerSimulation` (``.alive``, ``.pid``). Reading
+        through it (``call``, ``vehicles``) is safe; commands through it bypass the env."""
+        return self._sim
+
+    @property
+    def snapshot(self) -> Snapshot | None:
+        """The :class:`~mixedautonomy_env.kernel.Snapshot` after the last step (or reset), None
+        before the first reset. Its arrays belong to the env: read them, copy to keep them."""
+        return self._snap
+
+    @property
+    def episode_step(self) -> int:
+        """Env steps taken since the warm-up ended (those ``episode.start`` fast-forwards included):
+        the episode time is ``episode_step * config.step_length`` s."""
+        return self._t
+
+    @property
+    def mean_speed(self) -> float:
+        """The network mean speed after the last step, m/s (the mean over the vehicles then in the
+        network; the previous value while it is empty). Recovery windows and the twin gap use it."""
+        return self._mean_speed
+
+    @property
+    def slots(self) -> tuple[str | None, ...]:
+        """The SUMO vehicle id in each CAV slot (agent ``cav_i`` is slot i), None for an empty slot."""
+        return tuple(self._slots.slots)
+
+    @property
+    def slot_rows(self) -> np.ndarray:
+        """Each CAV slot's row in the snapshot's CAV arrays (``snapshot.cav_ids`` order), -1 for an
+        empty slot; int64 [cav_slots], read-only."""
+        return self._rows
+
+    @property
+    def light_layout(self) -> LightLayout | None:
+        """Which signal links of each light serve which direction, in the agents' light order
+        (``tl_i`` is ``light_layout.ids[i]``); None before the first reset."""
+        return self._lights.layout if self._lights is not None else None
+
+    @property
+    def network(self) -> BuiltNetwork:
+        """The built network: its netconvert ``spec`` (edges, lights, approaches, routes) and the
+        cached ``net_file`` SUMO loads."""
+        return self._network
+
+    @property
+    def demand(self) -> Demand:
+        """The built demand: the ``route_file`` SUMO loads, the initial vehicles and the vehicle
+        types' speed and lane-change modes."""
+        return self._demand
+
+    @property
+    def network_info(self) -> NetworkInfo | None:
+        """Static data SUMO reported for the loaded network (lanes, edges, light links); None before
+        the first reset."""
+        return self._info
+
+    @property
+    def state_function(self) -> State | None:
+        """The family's centralized-state function behind :meth:`state` (``size`` and the family's
+        layout constants); None before the first reset."""
+        return self._state_fn
+
+    @property
+    def cached_twins(self) -> int:
+        """How many fault-free twins this env holds (one per SUMO seed, at most :data:`TWIN_CACHE`)."""
+        return len(self._twins)
+
+    @property
+    def renderer(self) -> Renderer | None:
+        """The rgb_array renderer, created by the first :meth:`render` call (None before);
+        ``renderer.base`` is the static picture of the lanes."""
+        return self._renderer
+
+    @property
+    def episode_span(self) -> tuple[float, float]:
+        """Simulated time (s) at which episodes start (one insertion step and the warm-up after
+        SUMO's start) and end (after the horizon): the span of SUMO's emission and traffic totals."""
+        return self._episode_start, self._episode_end
+
+    def sumo_args(self, seed: int) -> list[str]:
+        """The SUMO command line (without the binary and the edge-data request) of an episode with
+        SUMO seed ``seed``: network, routes, step length, seed and the scenario's ``[sumo]`` options."""
+        s = self.config.sumo
+        return [
+            "-n", str(self._network.net_file), "-r", str(self._demand.route_file),
+            "--step-length", f"{self.config.sim_step:g}", "--seed", str(seed),
+            "--no-step-log", "true", "--no-warnings", "true",
+            "--time-to-teleport", f"{s.time_to_teleport:g}",
+            "--collision.action", s.collision_action, "--collision.stoptime", f"{s.collision_stoptime:g}",
+            "--collision.check-junctions", "true",
+        ]
+
     def _recovered_long_enough(self) -> bool:
         """``episode.end = "after_recovery"``: ``margin`` s have passed since the last window closed."""
         ep = self.config.episode
@@ -381,17 +486,6 @@ class MixedAutonomyEnv(ParallelEnv):
         self.agents = []
 
     # -- internals --------------------------------------------------------------------------
-    def _sumo_args(self, seed: int) -> list[str]:
-        s = self.config.sumo
-        return [
-            "-n", str(self._network.net_file), "-r", str(self._demand.route_file),
-            "--step-length", f"{self.config.sim_step:g}", "--seed", str(seed),
-            "--no-step-log", "true", "--no-warnings", "true",
-            "--time-to-teleport", f"{s.time_to_teleport:g}",
-            "--collision.action", s.collision_action, "--collision.stoptime", f"{s.collision_stoptime:g}",
-            "--collision.check-junctions", "true",
-        ]
-
     def _fault_free_twin(self, sumo_seed: int, noise_seed: int) -> Twin:
         """The fault-free twin of the episode about to start: the same route file and SUMO seed with
         no faults (hence no sensor noise) and nominal control - exactly the requests of a
@@ -408,7 +502,7 @@ class MixedAutonomyEnv(ParallelEnv):
         if twin is not None:
             return twin
         cfg = self.config
-        self._sim.start(self._sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
+        self._sim.start(self.sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
                         (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed,
                         self._car_following, False)  # the twin needs no emission totals
         departed, speed, arrivals = self._sim.run_nominal(cfg.warmup_steps, cfg.horizon, cfg.sims_per_step)
@@ -464,6 +558,7 @@ class MixedAutonomyEnv(ParallelEnv):
         in the same order as last step) keep the slots and rows, so they are not recomputed."""
         if snap.cav_ids != self._slot_cavs:
             self._rows = SlotTable.rows(self._slots.update(snap.cav_ids), snap.cav_ids)
+            self._rows.flags.writeable = False  # kept across steps and shown as slot_rows
             self._slot_cavs = snap.cav_ids
         return self._rows
 

@@ -92,6 +92,11 @@ class WorkerSimulation:
         """Whether the worker process is still running (the env's reset() replaces a dead one)."""
         return self._proc.poll() is None
 
+    @property
+    def pid(self) -> int:
+        """The worker process's id (for diagnostics and tests that end it)."""
+        return self._proc.pid
+
     def _rpc(self, method: str, *args: Any) -> Any:
         if self._proc.poll() is not None:
             raise RuntimeError(f"the SUMO worker process exited (code {self._proc.returncode}); "
