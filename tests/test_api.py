@@ -66,14 +66,14 @@ def test_agents_spaces_and_episode_shape(sid, make_env):
 @pytest.mark.parametrize("sid", FAMILY_EXAMPLES)
 def test_torchrl_check_env_specs(sid):
     torchrl_envs = pytest.importorskip("torchrl.envs")
-    env = torchrl_envs.PettingZooWrapper(env=NumericInfoWrapper(ma.parallel_env(sid, horizon=6)),
-                                         return_state=True)
+    inner = ma.parallel_env(sid, horizon=6)
+    env = torchrl_envs.PettingZooWrapper(env=NumericInfoWrapper(inner), return_state=True)
     try:
         torchrl_envs.check_env_specs(env)
         td = env.rollout(8, break_when_any_done=False)
         done = td["next", "done"].reshape(-1).tolist()
         assert done[5] and not any(done[:5]), "root done only at the horizon"
-        assert td["next", "state"].shape[-1] == env._env.state_space.shape[0]
+        assert td["next", "state"].shape[-1] == inner.state_space.shape[0]
     finally:
         env.close()
 

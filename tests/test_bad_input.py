@@ -6,9 +6,11 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import signal
 import sqlite3
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -126,7 +128,7 @@ import mixedautonomy_env as ma
 env = ma.parallel_env("merge_0", horizon=3, faults=[])
 env.reset(seed=0)
 env.step({})
-print("ran", env._network.net_file)
+print("ran", env.network.net_file)
 env.close()
 """
 
@@ -134,7 +136,7 @@ env.close()
 def test_damaged_cache_entries_are_rebuilt(tmp_path, monkeypatch, make_env):
     monkeypatch.setenv("MIXEDAUTONOMY_CACHE", str(tmp_path))
     env = make_env("merge_0", horizon=3, faults=[])
-    net, routes = env._network.net_file, env._demand.route_file
+    net, routes = env.network.net_file, env.demand.route_file
     assert net.is_relative_to(tmp_path) and (net.parent / "manifest.json").is_file()
     good = net.read_bytes()
 
@@ -173,16 +175,18 @@ def test_reset_replaces_a_dead_worker(make_env):
     with pytest.warns(RuntimeWarning, match="worker process"):
         second = make_env("merge_0", horizon=5, faults=[])
         second.reset(seed=0)
-    assert not second._sim.in_process and second._sim.alive
-    second._sim._proc.kill()
-    second._sim._proc.wait()
+    assert not second.simulation.in_process and second.simulation.alive
+    os.kill(second.simulation.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while second.simulation.alive and time.monotonic() < deadline:  # alive reaps it once it is gone
+        time.sleep(0.01)
     with pytest.raises(RuntimeError, match=r"SUMO worker process exited \(code -9\); reset\(\) starts a new one"):
         second.step({})
     with pytest.warns(RuntimeWarning, match="worker process"):
         second.reset(seed=0)
-    assert second._sim.alive
+    assert second.simulation.alive
     second.step({})
-    assert second._snap.time > 0
+    assert second.snapshot.time > 0
 
 
 def test_cli_score_exits_non_zero_when_the_run_failed(tmp_path, capsys):

@@ -63,12 +63,12 @@ def test_second_env_in_process_uses_a_worker_with_identical_results(make_env):
     with pytest.warns(RuntimeWarning, match="worker process"):
         second = make_env("grid_0", horizon=50)
         second.reset(seed=0)
-    assert first._sim.in_process and not second._sim.in_process
+    assert first.simulation.in_process and not second.simulation.in_process
     assert rollout_digest(first, seed=4) == rollout_digest(second, seed=4)
     first.close()  # libsumo is free again: the next env runs in-process
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         third = make_env("grid_0", horizon=50)
         third.reset(seed=0)
-    assert third._sim.in_process
+    assert third.simulation.in_process
     assert rollout_digest(third, seed=4) == rollout_digest(second, seed=4)

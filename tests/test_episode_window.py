@@ -14,7 +14,7 @@ def speeds(env, seed, steps=None):
     out = []
     while env.agents and (steps is None or len(out) < steps):
         env.step({})
-        out.append(env._snap.speed.copy())
+        out.append(env.snapshot.speed.copy())
     return out
 
 
@@ -25,13 +25,13 @@ def test_start_before_fault_hands_over_lead_time_early_on_the_same_trajectory(ma
     env = make_env("figure_eight_1", faults=STALL, episode={"start": "before_fault", "lead_time": 5.0}, **GATED)
     obs, infos = env.reset(seed=3)
     dt = env.config.step_length
-    start = env._t
+    start = env.episode_step
     assert start == round((40.0 - 5.0) / dt) and not infos["cav_0"]["fault_active"]
     assert set(obs) == set(env.possible_agents)
     rest = []
     while env.agents:
         env.step({})
-        rest.append(env._snap.speed.copy())
+        rest.append(env.snapshot.speed.copy())
     assert len(rest) == env.config.horizon - start  # then on to the horizon
     assert all(np.array_equal(a, b) for a, b in zip(rest, whole[-len(rest):])), "same trajectory as a full episode"
 
@@ -47,6 +47,6 @@ def test_end_after_recovery_truncates_margin_after_the_window_closes(make_env):
         steps += 1
         under += infos["cav_0"]["under_control"]
     closed = env.recovery_windows[0].closed
-    assert closed is not None and env._t * env.config.step_length == np.float64(closed + 4.0).round(6)
-    assert env._t < env.config.horizon and all(trunc.values())
+    assert closed is not None and env.episode_step * env.config.step_length == np.float64(closed + 4.0).round(6)
+    assert env.episode_step < env.config.horizon and all(trunc.values())
     assert under / steps > 0.5, f"most steps are recovery steps ({under}/{steps})"

@@ -74,10 +74,10 @@ def test_accepted_action_forms(merge, grid):
 
 
 def test_a_failed_step_changes_nothing(merge):
-    before = merge._snap.time
+    before = merge.snapshot.time
     with pytest.raises(ValueError):
         merge.step({"cav_0": np.zeros(1, np.float32), "cav_1": np.array([np.nan])})
-    assert merge._snap.time == before and merge._t == 0
+    assert merge.snapshot.time == before and merge.episode_step == 0
 
 
 def test_out_of_range_accelerations_are_clipped(make_env):

@@ -118,27 +118,27 @@ def test_gated_grid_lights_run_their_programme_until_a_window(make_env):
     states = []
     for _ in range(120):
         env.step({f"tl_{i}": 1 for i in range(9)})  # switch requests are ignored
-        states.append(env._snap.light_state[0])
+        states.append(env.snapshot.light_state[0])
     assert len(set(states)) == 4, "the static programme cycles through its 4 phases"
 
 
 def test_metrics_agree_with_sumo_and_by_hand(make_env):
     env = make_env("merge_1", faults=[{"kind": "aggressive_driver", "start": 100.0, "duration": 60.0}], horizon=300)
     env.reset(seed=1)
-    before = len(env._snap.departed)
+    before = len(env.snapshot.departed)
     speeds, arrived, removed, rewards = [], 0, 0, 0.0
     while env.agents:
         _, rew, _, _, infos = env.step({})
-        speeds.append(env._snap.speed.copy())
-        arrived += len(env._snap.arrived)
-        removed += len(env._snap.removed)
+        speeds.append(env.snapshot.speed.copy())
+        arrived += len(env.snapshot.arrived)
+        removed += len(env.snapshot.removed)
         rewards += rew["cav_0"]
     m = infos["cav_0"]["episode"]
-    stat = lambda key: int(env._sim.call("simulation", "getParameter", "", f"stats.{key}"))  # noqa: E731
+    stat = lambda key: int(env.simulation.call("simulation", "getParameter", "", f"stats.{key}"))  # noqa: E731
     assert m["departed"] + before == stat("vehicles.inserted")
     assert stat("vehicles.inserted") - stat("vehicles.running") == arrived + removed
     crashed = {v for e in env.fault_log if e.kind == "crash" for v in e.vehicles}
-    assert removed == len(crashed - set(env._snap.ids)), "crashed vehicles are taken out, not counted as arrived"
+    assert removed == len(crashed - set(env.snapshot.ids)), "crashed vehicles are taken out, not counted as arrived"
     assert m["arrived"] == arrived and m["crashes"] == stat("safety.collisions") >= 1
     hours = 300 * env.config.step_length / 3600
     assert m["outflow_vph"] == pytest.approx(arrived / hours)
@@ -206,7 +206,7 @@ def test_never_mode_is_the_no_recovery_reference(make_env):
     run(reference, seed=1)
     programme = make_env("grid_0", faults=[], horizon=150, control={"actions": "never"})
     run(programme, seed=1)
-    assert reference._snap.light_state[0] == programme._snap.light_state[0], "lights keep their programme"
+    assert reference.snapshot.light_state[0] == programme.snapshot.light_state[0], "lights keep their programme"
 
 
 def _aggressive(*starts: float) -> list[dict]:
@@ -229,7 +229,7 @@ def test_crashed_vehicles_leave_within_collision_stoptime(sid, overrides, make_e
     removed: set[str] = set()
     while env.agents:
         env.step({})
-        snap = env._snap
+        snap = env.snapshot
         for c in snap.collisions:
             crashed.setdefault(c.collider, c.time)
             crashed.setdefault(c.victim, c.time)

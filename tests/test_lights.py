@@ -51,12 +51,12 @@ def test_grid_light_switches_in_sumo(make_env):
     states = []
     for step in range(6):
         obs, *_ = env.step({"tl_4": 1 if step == 0 else 0})
-        states.append((env._snap.light_state[4], obs["tl_4"][0], obs["tl_4"][2]))
-    layout = env._lights.layout
+        states.append((env.snapshot.light_state[4], obs["tl_4"][0], obs["tl_4"][2]))
+    layout = env.light_layout
     signal = [s for s, _, _ in states]
     assert signal[:3] == [layout.yellow(4, 0)] * 3 and signal[3:] == [layout.green(4, 1)] * 3
     assert [d for _, d, _ in states] == [1] * 6 and [y for _, _, y in states] == [1, 1, 1, 0, 0, 0]
-    assert all(s == layout.green(i, 0) for i, s in enumerate(env._snap.light_state) if i != 4)
+    assert all(s == layout.green(i, 0) for i, s in enumerate(env.snapshot.light_state) if i != 4)
 
 
 @pytest.mark.parametrize("sid", [s for s in ma.list_scenarios() if s.startswith("grid")])
@@ -65,17 +65,17 @@ def test_every_light_agent_switches_exactly_its_own_light(sid, make_env):
     leaves yellow after yellow_time. Light ids sort as strings in SUMO (center10 before center2)."""
     env = make_env(sid, horizon=40, control={"light_action": "switch"})
     env.reset(seed=0)
-    lights, layout = env._network.spec.lights, env._lights.layout
+    lights, layout = env.network.spec.lights, env.light_layout
     assert lights == tuple(f"center{i}" for i in range(len(lights))) == layout.ids
     yellow = round(env.config.control.yellow_time / env.config.step_length)
     for step in range(len(lights) + yellow + 1):
         env.step({f"tl_{step}": 1} if step < len(lights) else {})
         for i, tl in enumerate(lights):
-            shown = env._sim.call("trafficlight", "getRedYellowGreenState", tl)
+            shown = env.simulation.call("trafficlight", "getRedYellowGreenState", tl)
             expected = (layout.green(i, 0) if step < i else layout.yellow(i, 0) if step < i + yellow
                         else layout.green(i, 1))
             assert shown == expected, (sid, step, tl)
-            assert env._snap.light_state[i] == shown
+            assert env.snapshot.light_state[i] == shown
 
 
 def _programme_run(env, seed, actions_at):
@@ -85,8 +85,8 @@ def _programme_run(env, seed, actions_at):
     step = 0
     while env.agents:
         env.step(actions_at(step))
-        ids = env._lights.layout.ids
-        shown.append(tuple(env._sim.call("trafficlight", "getRedYellowGreenState", tl) for tl in ids))
+        ids = env.light_layout.ids
+        shown.append(tuple(env.simulation.call("trafficlight", "getRedYellowGreenState", tl) for tl in ids))
         step += 1
     return shown
 
@@ -105,7 +105,7 @@ def test_zero_light_actions_run_the_programme_exactly(sid, make_env):
 def test_end_green_respects_min_green_and_the_programme_yellow(make_env):
     env = make_env("grid_0", horizon=40, faults=[], control={"actions": "always", "min_green": 8.0})
     shown = _programme_run(env, 0, lambda step: {"tl_4": 2})  # ask to end the green at every step
-    layout = env._lights.layout
+    layout = env.light_layout
     states = [s[4] for s in shown]
     # reset leaves the programme 1 s into its first green; the green ends once it has shown 8 s
     first_yellow = states.index(layout.yellow(4, 0))
@@ -121,6 +121,6 @@ def test_end_green_respects_min_green_and_the_programme_yellow(make_env):
 def test_extend_holds_green_up_to_max_green(make_env):
     env = make_env("grid_0", horizon=80, faults=[], control={"actions": "always", "max_green": 55.0})
     states = [s[0] for s in _programme_run(env, 0, lambda step: {"tl_0": 1})]
-    layout = env._lights.layout
+    layout = env.light_layout
     green = next(i for i, s in enumerate(states) if s != layout.green(0, 0))
     assert green == 54 and states[green] == layout.yellow(0, 0)  # programme: 42 s; extended to 55 s

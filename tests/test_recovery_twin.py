@@ -26,8 +26,8 @@ def run(env, seed, policy=None):
     mean, speeds, infos = [], [], []
     while env.agents:
         out = env.step(policy(env) if policy else {})
-        mean.append(env._mean_speed)
-        speeds.append(env._snap.speed.copy())
+        mean.append(env.mean_speed)
+        speeds.append(env.snapshot.speed.copy())
         infos.append((out[1][agent], out[4][agent]))
     return np.array(mean), speeds, infos
 
@@ -49,8 +49,8 @@ def test_twin_is_the_fault_free_nominal_run_of_the_seed(sid, make_env):
     mean, arrivals = [], []
     while plain.agents:
         plain.step({})
-        mean.append(plain._mean_speed)
-        arrivals.append(len(plain._snap.arrived))
+        mean.append(plain.mean_speed)
+        arrivals.append(len(plain.snapshot.arrived))
     assert plain.twin is None, "no twin where neither windows nor the reward use it"
     assert np.array_equal(mean, twin.speed), "step by step, bit for bit"
     assert np.array_equal(np.array(arrivals), twin.arrivals)
@@ -63,7 +63,7 @@ def test_real_episode_is_the_same_with_and_without_a_twin(sid, make_env):
         faults.append({"kind": "signal_failure", "target": "tl_4", "start": 5.0, "duration": 100.0})
     with_twin = make_env(sid, horizon=150, faults=faults)
     runs = [run(with_twin, seed) for seed in (3, 4, 3)]  # the second 3 takes its twin from the cache
-    assert len(with_twin._twins) == 2
+    assert with_twin.cached_twins == 2
     with_twin.close()
     without = make_env(sid, horizon=150, faults=faults, **NO_TWIN)
     for (mean, speeds, _), seed in zip(runs, (3, 4, 3)):
@@ -84,7 +84,7 @@ def test_twin_cache_is_bounded(make_env, monkeypatch):
     env = make_env("figure_eight_1", horizon=20)
     for seed in (1, 2, 3):
         env.reset(seed=seed)
-    assert len(env._twins) == 2
+    assert env.cached_twins == 2
     first = env.twin
     env.reset(seed=3)
     assert env.twin is first, "a repeated seed reuses the cached twin"
@@ -162,7 +162,7 @@ def test_stuck_light_fires_within_its_threshold_of_a_signal_failure(start, make_
     delay = stuck[0].time - start
     limit = env.config.detectors.light_stuck_time
     assert limit - 38.0 - 1 <= delay <= limit + 1, "within the threshold (minus what the frozen phase had shown)"
-    assert {e.place for e in stuck} == {env._network.spec.lights[4]}
+    assert {e.place for e in stuck} == {env.network.spec.lights[4]}
     assert env.recovery_windows[0].opened <= stuck[0].time
     assert delay < env.config.detectors.red_wait_limit
 

@@ -12,13 +12,13 @@ def test_rgb_array_frames_show_vehicles_and_lights():
     env = ma.parallel_env("grid_0", horizon=30, render_mode="rgb_array")
     try:
         env.reset(seed=0)
-        empty = env._renderer
+        empty = env.renderer
         for _ in range(20):
             env.step({})
         frame = env.render()
         assert empty is None and frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
         assert (frame != BACKGROUND).any(axis=2).mean() > 0.01
-        base = env._renderer.base
+        base = env.renderer.base
         changed = (frame != base).any(axis=2)
         assert changed.sum() > 50, "vehicles and signals are drawn over the lanes"
         assert (frame == (40, 200, 70)).all(axis=2).any(), "green signals are drawn"

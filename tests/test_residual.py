@@ -22,7 +22,7 @@ def rollout(make_env, sid: str, value: float, seed: int = 0, **overrides) -> dic
     speeds, cavs, collisions = [], [], 0
     while env.agents:
         env.step({a: np.array([value], np.float32) for a in env.agents if a.startswith("cav")})
-        snap = env._snap
+        snap = env.snapshot
         speeds.append((snap.ids, snap.speed.copy()))
         cavs.append(dict(zip(snap.cav_ids, snap.cav_speed.tolist())))
         collisions += len(snap.collisions)
@@ -92,8 +92,8 @@ def test_speed_modes_are_restored_when_commands_stop(make_env):
     env = make_env("figure_eight_1", faults=[])
     env.reset(seed=0)
     plus = {a: np.array([1.0], np.float32) for a in env.possible_agents if a.startswith("cav")}
-    cavs = env._snap.cav_ids
-    modes = lambda: {env._sim.call("vehicle", "getSpeedMode", v) for v in cavs}  # noqa: E731
+    cavs = env.snapshot.cav_ids
+    modes = lambda: {env.simulation.call("vehicle", "getSpeedMode", v) for v in cavs}  # noqa: E731
     assert modes() == {1}
     seen = set()
     for _ in range(20):

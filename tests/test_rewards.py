@@ -15,7 +15,7 @@ def recovery_terms(env, infos) -> dict:
     """The crash_penalty and twin_gap terms of the env's last step, by hand (the families set both)."""
     cfg, agent = env.config.reward, env.possible_agents[0]
     crashes = sum(e.kind == "crash" for e in infos[agent]["faults"])
-    gap = relative_gap(env._mean_speed, float(env.twin.speed[env._t - 1]))
+    gap = relative_gap(env.mean_speed, float(env.twin.speed[env.episode_step - 1]))
     return {"crash_penalty": pytest.approx(-cfg.crash_weight * crashes),
             "twin_gap": pytest.approx(-cfg.twin_gap_weight * gap)}
 
@@ -67,9 +67,9 @@ def test_env_desired_velocity_reward_matches_its_snapshot(sid, make_env):
     target = env.config.reward.target_velocity
     while env.agents:
         _, rew, _, _, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
-        speeds = env._snap.speed
-        assert len(speeds) == len(env._snap.ids) > 0
-        expected = 0.0 if env._snap.collisions else desired_velocity(speeds, target)
+        speeds = env.snapshot.speed
+        assert len(speeds) == len(env.snapshot.ids) > 0
+        expected = 0.0 if env.snapshot.collisions else desired_velocity(speeds, target)
         agent = env.possible_agents[0]
         terms = infos[agent]["reward_terms"]
         assert terms == {"desired_velocity": pytest.approx(expected), **recovery_terms(env, infos)}
@@ -83,7 +83,7 @@ def test_env_merge_reward_matches_its_snapshot(make_env):
     penalties = []
     while env.agents:
         _, rew, _, _, infos = env.step({a: np.array([1.5], np.float32) for a in env.agents})
-        snap, rows = env._snap, env._rows
+        snap, rows = env.snapshot, env.slot_rows
         used = rows[rows >= 0]
         penalty = headway_penalty(snap.cav_speed[used], snap.cav_leader_gap[used], cfg.headway_threshold)
         expected = desired_velocity(snap.speed, cfg.target_velocity) - cfg.headway_weight * penalty
@@ -99,7 +99,7 @@ def test_env_bottleneck_reward_counts_arrivals(make_env):
     arrivals = []
     while env.agents:
         _, rew, _, _, infos = env.step({})
-        arrivals.append(len(env._snap.arrived))
+        arrivals.append(len(env.snapshot.arrived))
         window = arrivals[-10:]  # 5 s at 0.5 s per step
         assert infos["cav_0"]["reward_terms"]["outflow"] == pytest.approx(3600 * sum(window) / 5.0 / (500 * 4))
         extra = {k: v.expected for k, v in recovery_terms(env, infos).items()}

@@ -21,8 +21,8 @@ def test_merge_slots_follow_departure_order(make_env):
     seen = []
     while env.agents:
         env.step({})
-        slots = env._slots.slots
-        cavs = env._snap.cav_ids
+        slots = env.slots
+        cavs = env.snapshot.cav_ids
         assert all(v in cavs for v in slots if v is not None)
         held = [v for v in slots if v is not None]
         assert len(held) == min(len(cavs), 17)

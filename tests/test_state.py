@@ -58,8 +58,8 @@ def test_merge_state_by_hand(make_env):
     env.reset(seed=1)
     for _ in range(60):
         env.step({})
-    state, snap, rows = env.state().reshape(-1, 5), env._snap, env._rows
-    fn = env._state_fn
+    state, snap, rows = env.state().reshape(-1, 5), env.snapshot, env.slot_rows
+    fn = env.state_function
     for slot, row in enumerate(rows):
         if row < 0:
             assert not state[slot].any()
@@ -79,9 +79,9 @@ def test_bottleneck_state_counts_vehicles(make_env):
     for _ in range(50):
         env.step({})
     state = env.state()
-    n = env._state_fn.n_cells
+    n = env.state_function.n_cells
     humans, cavs = state[:n] * 20, state[n:2 * n] * 20
-    veh = env._sim.vehicles()
+    veh = env.simulation.vehicles()
     on_cells = [(lane, t) for lane, t in zip(veh["lane"], veh["type"]) if not lane.startswith(":")]
     assert round(humans.sum()) == sum(t != "cav" for _, t in on_cells)
     assert round(cavs.sum()) == sum(t == "cav" for _, t in on_cells)
