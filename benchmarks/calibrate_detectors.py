@@ -27,7 +27,7 @@ def episode_stats(sid: str, seed: int) -> dict[str, float]:
                           detectors={"slow_speed": max(THRESHOLDS)})
     env.reset(seed=seed)
     dt, det = env.config.step_length, env.config.detectors
-    red = red_links(env._info)
+    red = red_links(env.network_info)
     since = {thr: {} for thr in THRESHOLDS}
     longest = dict.fromkeys(THRESHOLDS, 0.0)
     red_since: dict[str, float] = {}
@@ -38,7 +38,7 @@ def episode_stats(sid: str, seed: int) -> dict[str, float]:
     while env.agents:
         env.step({})
         t += dt
-        snap = env._snap
+        snap = env.snapshot
         crashes += len(snap.collisions)
         speed = dict(zip(snap.ids, snap.speed))
         held = {v for v, lane in zip(snap.slow_ids, snap.slow_lanes)

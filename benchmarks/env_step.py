@@ -4,12 +4,14 @@ For the largest variant of each family (override with ``--scenarios``) it measur
 ``--reps`` episodes with the same seeds:
 
 1. throughput: the plain ``sumo`` binary (SUMO's own ``Duration``, loading excluded, with the same
-   options and the same edge-data request the env makes) against the env with seeded random
-   actions (sampled before the clock starts) and no faults; ratios in SUMO steps/s and in
-   vehicle-steps/s (random actions change the traffic, so vehicle-steps compare equal work), and
-   the share of the env's time spent inside SUMO's own step;
+   options and the same edge-data request the env makes) and a bare libsumo loop (``load`` then
+   ``simulationStep`` only, same files and request) against the env with seeded random actions
+   (sampled before the clock starts) and no faults; ratios in SUMO steps/s and in vehicle-steps/s
+   (random actions change the traffic, so vehicle-steps compare equal work), and the share of the
+   env's time spent inside SUMO's own step;
 2. nominal: the env with ``control.actions = "never"`` and no faults (CAVs on SUMO's car-following,
-   lights on their programmes: the binary's traffic) against the binary;
+   lights on their programmes: the binary's traffic) against the binary and the bare libsumo loop,
+   and its share of time inside SUMO's step (what is left for the env's own work);
 3. reset: ``env.reset()`` against libsumo's ``load()`` of the same files + 1 step (and + the
    warm-up steps, which the env's reset also simulates);
 4. faults: the env with its default fault schedule against no faults (same seeds and actions),
@@ -22,15 +24,21 @@ Usage: ``python benchmarks/env_step.py [--reps 5] [--scenarios grid_1 bottleneck
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
 import statistics
 import subprocess
 import tempfile
 import time
+from collections.abc import Iterator
 
 import mixedautonomy_env as ma
+from mixedautonomy_env.detectors import FaultDetectors
+from mixedautonomy_env.faults import Injectors
 from mixedautonomy_env.kernel import write_edge_data_request
+from mixedautonomy_env.metrics import EpisodeMetrics
 from mixedautonomy_env.networks import sumo_version
+from mixedautonomy_env.recovery import RecoveryTracker
 
 LARGEST = ("figure_eight_2", "merge_2", "grid_1", "bottleneck_2")
 NOMINAL = {"faults": [], "control": {"actions": "never"}}
@@ -38,13 +46,35 @@ NOMINAL = {"faults": [], "control": {"actions": "never"}}
 
 def binary_run(env: ma.MixedAutonomyEnv, seed: int) -> tuple[float, int, int]:
     """SUMO's own Duration (s), vehicle-steps and SUMO steps of one plain-binary episode."""
+    start, end = env.episode_span
     with tempfile.TemporaryDirectory() as tmp:
-        extra = ["-a", write_edge_data_request(tmp, env._episode_start, env._episode_end)]
-        args = env._sumo_args(seed) + extra + ["--end", f"{env._episode_end:g}", "--duration-log.statistics", "true"]
+        extra = ["-a", write_edge_data_request(tmp, start, end)]
+        args = env.sumo_args(seed) + extra + ["--end", f"{end:g}", "--duration-log.statistics", "true"]
         out = subprocess.run(["sumo", *args], capture_output=True, text=True, check=True).stdout
     duration = float(re.search(r"Duration: ([\d.]+)s", out).group(1))
     ups = float(re.search(r"UPS: ([\d.]+)", out).group(1))
-    return duration, round(ups * duration), round(env._episode_end / env.config.sim_step)
+    return duration, round(ups * duration), round(end / env.config.sim_step)
+
+
+def libsumo_loop(env: ma.MixedAutonomyEnv, seeds: range) -> list[float]:
+    """SUMO steps/s of a bare libsumo loop (``load``, then ``simulationStep`` only, no reads) over the
+    binary's span, with the env's files, options and edge-data request, one per seed."""
+    import libsumo
+
+    start, end = env.episode_span
+    steps = round(end / env.config.sim_step)
+    rates = []
+    with tempfile.TemporaryDirectory() as tmp:
+        extra = ["-a", write_edge_data_request(tmp, start, end)]
+        libsumo.start(["sumo", *env.sumo_args(1), *extra])
+        for seed in seeds:
+            libsumo.load([*env.sumo_args(seed), *extra])
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                libsumo.simulationStep()
+            rates.append(steps / (time.perf_counter() - t0))
+        libsumo.close()
+    return rates
 
 
 def env_run(env: ma.MixedAutonomyEnv, seed: int, act: bool = True, timers: dict | None = None):
@@ -53,7 +83,7 @@ def env_run(env: ma.MixedAutonomyEnv, seed: int, act: bool = True, timers: dict 
     for i, agent in enumerate(env.possible_agents):
         env.action_space(agent).seed(seed + i)
     pool = [{a: env.action_space(a).sample() for a in env.possible_agents} if act else {} for _ in range(64)]
-    kernel = env._sim.kernel
+    kernel = env.simulation.kernel
     sumo0 = kernel.sumo_seconds
     if timers is not None:
         timers.clear()
@@ -62,27 +92,34 @@ def env_run(env: ma.MixedAutonomyEnv, seed: int, act: bool = True, timers: dict 
     while env.agents:
         env.step(pool[steps % len(pool)])
         steps += 1
-        vehicle_steps += len(env._snap.ids) * env.config.sims_per_step  # vehicles counted per SUMO step
+        vehicle_steps += len(env.snapshot.ids) * env.config.sims_per_step  # vehicles counted per SUMO step
     wall = time.perf_counter() - t0
     return wall, steps, vehicle_steps, (kernel.sumo_seconds - sumo0) / wall
 
 
-def instrument(env: ma.MixedAutonomyEnv) -> dict[str, float]:
-    """Wrap the env's fault machinery with timers (benchmark only); returns the running totals."""
-    totals: dict[str, float] = {}
-    parts = {"injectors": (env._injectors, "plan"), "detectors": (env._detectors, "step"),
-             "recovery": (env._recovery, "step"), "metrics": (env._metrics, "add")}
-    for name, (obj, method) in parts.items():
-        inner = getattr(obj, method)
+FAULT_MACHINERY = {"injectors": (Injectors, "plan"), "detectors": (FaultDetectors, "step"),
+                   "recovery": (RecoveryTracker, "step"), "metrics": (EpisodeMetrics, "add")}
 
-        def timed(*a, _inner=inner, _name=name, **k):
+
+@contextlib.contextmanager
+def instrument() -> Iterator[dict[str, float]]:
+    """Time the fault machinery's per-step methods (on their classes, so every env in this process)
+    while the block runs; yields the running totals in s by part, and restores the methods."""
+    totals: dict[str, float] = {}
+    saved = {name: getattr(cls, method) for name, (cls, method) in FAULT_MACHINERY.items()}
+    for name, (cls, method) in FAULT_MACHINERY.items():
+        def timed(*a, _inner=saved[name], _name=name, **k):
             t = time.perf_counter()
             try:
                 return _inner(*a, **k)
             finally:
                 totals[_name] = totals.get(_name, 0.0) + time.perf_counter() - t
-        setattr(obj, method, timed)
-    return totals
+        setattr(cls, method, timed)
+    try:
+        yield totals
+    finally:
+        for name, (cls, method) in FAULT_MACHINERY.items():
+            setattr(cls, method, saved[name])
 
 
 def libsumo_load(env: ma.MixedAutonomyEnv, reps: int, steps: int) -> float:
@@ -90,12 +127,12 @@ def libsumo_load(env: ma.MixedAutonomyEnv, reps: int, steps: int) -> float:
     import libsumo
 
     with tempfile.TemporaryDirectory() as tmp:
-        extra = ["-a", write_edge_data_request(tmp, env._episode_start, env._episode_end)]
-        libsumo.start(["sumo", *env._sumo_args(1), *extra])
+        extra = ["-a", write_edge_data_request(tmp, *env.episode_span)]
+        libsumo.start(["sumo", *env.sumo_args(1), *extra])
         times = []
         for r in range(reps):
             t0 = time.perf_counter()
-            libsumo.load([*env._sumo_args(100 + r), *extra])
+            libsumo.load([*env.sumo_args(100 + r), *extra])
             for _ in range(steps):
                 libsumo.simulationStep()
             times.append(time.perf_counter() - t0)
@@ -123,6 +160,7 @@ def main() -> None:
         bins = [binary_run(probe, s) for s in seeds]
         bin_rate = med(b[2] / b[0] for b in bins)
         bin_vrate = med(b[1] / b[0] for b in bins)
+        bare_rate = med(libsumo_loop(probe, seeds))
 
         env = ma.parallel_env(sid, faults=[])
         env.reset(seed=0)
@@ -138,31 +176,37 @@ def main() -> None:
         nominal_env.close()
         faulty_env = ma.parallel_env(sid)
         faulty_env.reset(seed=0)
-        timers = instrument(faulty_env)
         faulty, shares = [], []
-        for s in seeds:
-            faulty.append(env_run(faulty_env, s, timers=timers))
-            shares.append(sum(timers.values()) / faulty[-1][0])
+        with instrument() as timers:
+            for s in seeds:
+                faulty.append(env_run(faulty_env, s, timers=timers))
+                shares.append(sum(timers.values()) / faulty[-1][0])
         faulty_env.close()
 
         k = cfg.sims_per_step
         env_rate = med(r[1] * k / r[0] for r in free)
         rows.append({
-            "sid": sid, "bin": bin_rate, "env_steps": env_rate / k, "ratio": env_rate / bin_rate,
+            "sid": sid, "bin": bin_rate, "bare": bare_rate, "env_steps": env_rate / k, "ratio": env_rate / bin_rate,
             "vratio": med(r[2] / r[0] for r in free) / bin_vrate, "in_sumo": med(r[3] for r in free),
+            "nominal_steps": med(r[1] / r[0] for r in nominal),
             "nominal_ratio": med(r[1] * k / r[0] for r in nominal) / bin_rate,
             "nominal_vratio": med(r[2] / r[0] for r in nominal) / bin_vrate,
+            "nominal_bare": med(r[1] * k / r[0] for r in nominal) / bare_rate,
+            "nominal_in_sumo": med(r[3] for r in nominal),
             "reset_ms": 1e3 * med(resets), "load_ms": 1e3 * load1, "load_warm_ms": 1e3 * load_warm,
             "fault_step": med(f[0] / f[1] for f in faulty) / med(r[0] / r[1] for r in free),
             "fault_vstep": med(f[0] / f[2] for f in faulty) / med(r[0] / r[2] for r in free),
             "machinery": med(shares),
         })
-    print("1-2. throughput against the plain sumo binary (same network, demand, seed and options)")
-    print(f"{'scenario':16s} {'binary st/s':>11s} {'env steps/s':>11s} {'st/s ratio':>10s} {'vst/s ratio':>11s} "
-          f"{'in SUMO':>8s} | {'nominal st/s ratio':>18s} {'vst/s ratio':>11s}")
+    print("1-2. throughput against the plain sumo binary and a bare libsumo loop (same network, demand, seed "
+          "and options)")
+    print(f"{'scenario':16s} {'binary st/s':>11s} {'libsumo st/s':>12s} | {'env steps/s':>11s} {'st/s ratio':>10s} "
+          f"{'vst/s ratio':>11s} {'in SUMO':>8s} | {'nominal steps/s':>15s} {'st/s ratio':>10s} {'vst/s ratio':>11s} "
+          f"{'vs libsumo':>10s} {'in SUMO':>8s}")
     for r in rows:
-        print(f"{r['sid']:16s} {r['bin']:11.0f} {r['env_steps']:11.0f} {r['ratio']:10.2f} {r['vratio']:11.2f} "
-              f"{r['in_sumo']:8.0%} | {r['nominal_ratio']:18.2f} {r['nominal_vratio']:11.2f}")
+        print(f"{r['sid']:16s} {r['bin']:11.0f} {r['bare']:12.0f} | {r['env_steps']:11.0f} {r['ratio']:10.2f} "
+              f"{r['vratio']:11.2f} {r['in_sumo']:8.0%} | {r['nominal_steps']:15.0f} {r['nominal_ratio']:10.2f} "
+              f"{r['nominal_vratio']:11.2f} {r['nominal_bare']:10.2f} {r['nominal_in_sumo']:8.0%}")
     print("\n3. reset against libsumo's own load of the same network")
     print(f"{'scenario':16s} {'reset ms':>9s} {'load+1 ms':>10s} {'ratio':>6s} {'load+warm-up ms':>16s} {'ratio':>6s}")
     for r in rows:
@@ -172,7 +216,8 @@ def main() -> None:
     print(f"{'scenario':16s} {'time/step ratio':>15s} {'time/veh-step ratio':>19s} {'machinery share':>15s}")
     for r in rows:
         print(f"{r['sid']:16s} {r['fault_step']:15.2f} {r['fault_vstep']:19.2f} {r['machinery']:15.1%}")
-    print("\nst/s: SUMO steps per second (env steps x sims_per_step); vst/s: vehicle-steps per second;")
+    print("\nst/s: SUMO steps per second (env steps x sims_per_step); vst/s: vehicle-steps per second; ratios are")
+    print("env / binary except 'vs libsumo' (nominal env / bare libsumo loop);")
     print("'in SUMO': share of the env's wall time inside SUMO's simulationStep; 'machinery': share of the faulty")
     print("env's step time spent in injectors, detectors, recovery windows and metrics.")
 
