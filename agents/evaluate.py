@@ -3,6 +3,7 @@
     pz-eval CHECKPOINT --scenario ID [ID ...] [--episodes K] [--seed S] [--out FILE.jsonl]
             [--noise SIGMA] [--render FILE.gif] [--device cpu|cuda]
     pz-eval --algo none|expert --scenario ID [ID ...] ...
+    pz-eval POLICY.pt2 ... [--workers N | --ray auto|HOST:PORT]
 
 Each episode runs the scenario's default fault schedule plus the paper's sensor noise (sigma 0.01
 m/s^2; ``--noise 0`` switches it off) under the act-only-on-faults gate, with deterministic actions.
@@ -10,44 +11,79 @@ A policy trained on one variant evaluates on any variant of its family (the pape
 scenarios). ``--algo none`` is the no-recovery reference: CAVs on SUMO's car-following, lights on
 their own programmes. ``--algo expert`` runs the hand-written expert references
 (``mixedautonomy_env.experts``: max-pressure lights, incident-aware CAVs) under the same gate.
-Writes one JSON record per episode and prints a summary table.
+Writes one JSON record per episode and prints a summary table. ``--workers N`` runs the episodes in
+N local processes and ``--ray ADDRESS`` as Ray tasks; the records are the same as with one process.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import sys
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 import mixedautonomy_env as ma
 from agents.checkpoint import CheckpointError, actor_from_checkpoint, load_checkpoint
+from agents.export import META
 from agents.policy import ExportablePolicy, actions_from_tensors, observations_to_tensors
 from mixedautonomy_env.config import ConfigError
 from mixedautonomy_env.experts import expert_for
 from mixedautonomy_env.protocol import Policy, evaluation_overrides, run_episode
+from mixedautonomy_env.scaleout import ScaleOutError, run_tasks
 
 SUMMARY = ("crashes", "ttr_s", "nsr", "unrecovered", "mean_speed_kmh", "outflow_vph", "co2_g_per_km",
            "episode_return")
 
 
 class CheckpointPolicy:
-    """A trained actor as a PettingZoo policy: observation dict -> action dict, deterministic."""
+    """A trained actor as a PettingZoo policy: observation dict -> action dict, deterministic.
 
-    def __init__(self, state: dict, device: str = "cpu") -> None:
+    ``source`` is a :func:`load_policy_source` result: a checkpoint's state, or an exported ``.pt2``
+    program (its bytes), which gives the same actions."""
+
+    def __init__(self, source: dict, device: str = "cpu") -> None:
         self.device = torch.device(device)
-        self.module = ExportablePolicy(actor_from_checkpoint(state), *state["action_bounds"]).to(self.device)
+        if source["kind"] == "pt2":
+            self.module = torch.export.load(io.BytesIO(source["program"])).module().to(self.device)
+        else:  # a load_policy_source() result, or a checkpoint's state itself
+            state = source["state"] if source.get("kind") == "checkpoint" else source
+            self.module = ExportablePolicy(actor_from_checkpoint(state), *state["action_bounds"]).to(self.device)
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, np.ndarray], n_cav: int, n_tl: int) -> dict:
         cav, tl = observations_to_tensors(obs, n_cav, n_tl)
         accel, switch = self.module(cav.to(self.device), tl.to(self.device))
         return actions_from_tensors(accel.cpu(), switch.cpu(), n_cav, n_tl)
+
+
+def load_policy_source(path: str | Path, algo: str | None = None) -> dict[str, Any]:
+    """A trained policy to evaluate, as plain data that travels to worker processes: a pz-train
+    checkpoint (``.pt``) or a ``pz-export`` program (``.pt2``). Keys: ``kind`` ("checkpoint" or "pt2"),
+    ``algo``, ``family``, ``scenario`` and ``state`` or ``program`` (the file's bytes). ``algo``, when
+    given, must match the policy's; :class:`CheckpointError` says what is wrong otherwise."""
+    path = Path(path)
+    if path.suffix == ".pt2":
+        try:
+            extra = {META: ""}
+            torch.export.load(path, extra_files=extra)
+            meta = json.loads(extra[META])
+        except Exception as exc:  # noqa: BLE001 - any unreadable program
+            raise CheckpointError(f"{path} is not a pz-export program ({type(exc).__name__}: {exc}); "
+                                  "export one with: pz-export CHECKPOINT OUT.pt2") from None
+        if algo is not None and meta["algo"] != algo:
+            raise CheckpointError(f"{path} holds a {meta['algo']} policy, not {algo}")
+        return {"kind": "pt2", "algo": meta["algo"], "family": meta["family"], "scenario": meta["scenario"],
+                "program": path.read_bytes()}
+    state = load_checkpoint(path, algo=algo)
+    return {"kind": "checkpoint", "algo": state["algo"], "family": state["family"], "scenario": state["scenario"],
+            "state": state}
 
 
 def episode_policy(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, expert: bool) -> Policy | None:
@@ -64,29 +100,62 @@ def episode_policy(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, ex
 
 def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Iterable[int], *,
              algo: str | None = None, noise: float = 0.01, render: Path | None = None,
-             device: str = "cpu") -> list[dict]:
-    """Per-episode records of a checkpoint (or ``checkpoint=None``: the no-recovery reference, or the
-    expert reference with ``algo="expert"``)."""
-    state = load_checkpoint(checkpoint, algo=algo) if checkpoint is not None else None
-    policy = CheckpointPolicy(state, device) if state is not None else None
-    expert = algo == "expert"
-    records = []
+             device: str = "cpu", workers: int = 1, ray: str | None = None) -> list[dict]:
+    """Per-episode records of a checkpoint or ``.pt2`` program (or ``checkpoint=None``: the
+    no-recovery reference, or the expert reference with ``algo="expert"``), in (scenario, seed) order.
+
+    ``workers`` > 1 spreads the episodes over that many local processes, ``ray`` over a Ray cluster
+    (see :mod:`mixedautonomy_env.scaleout`); the records are the same either way. ``render`` needs
+    the episodes in this process (``workers=1``, no ``ray``)."""
+    source = load_policy_source(checkpoint, algo) if checkpoint is not None else None
+    scenarios, seeds = list(scenarios), list(seeds)
     for sid in scenarios:
-        cfg = ma.load_scenario(sid)
-        if state is not None and state["family"] != cfg.family:
-            raise CheckpointError(f"{checkpoint} was trained on the {state['family']} family ({state['scenario']});"
-                                  f" it cannot drive {sid} ({cfg.family})")
-        env = ma.parallel_env(sid, render_mode="rgb_array" if render else None,
-                              **evaluation_overrides(sid, noise, "on_faults" if policy or expert else "never"))
+        family = ma.load_scenario(sid).family
+        if source is not None and source["family"] != family:
+            raise CheckpointError(f"{checkpoint} was trained on the {source['family']} family ({source['scenario']});"
+                                  f" it cannot drive {sid} ({family})")
+    if render is not None and (workers > 1 or ray is not None):
+        raise ValueError("--render writes the first episode from this process: use it without --workers/--ray")
+    base = {"source": source, "expert": algo == "expert", "noise": noise, "device": device,
+            "checkpoint": str(checkpoint) if checkpoint else None}
+    tasks = [{**base, "scenario": sid, "seeds": chunk, "render": render if i == 0 and j == 0 else None}
+             for i, sid in enumerate(scenarios) for j, chunk in enumerate(_chunks(seeds, workers, ray))]
+    out: dict[int, list[dict]] = {}
+    for outcome in run_tasks(evaluate_task, tasks, workers=workers, ray=ray):
+        if outcome.error is not None:
+            t = tasks[outcome.index]
+            raise RuntimeError(f"evaluating {t['scenario']} seeds {t['seeds'][0]}-{t['seeds'][-1]} failed: "
+                               f"{outcome.error}")
+        out[outcome.index] = outcome.value
+    return [r for i in range(len(tasks)) for r in out[i]]
+
+
+def _chunks(seeds: list[int], workers: int, ray: str | None) -> list[list[int]]:
+    """Consecutive blocks of seeds: one per episode on Ray, ``workers`` blocks locally."""
+    parts = len(seeds) if ray is not None else max(1, min(workers, len(seeds)))
+    return [c.tolist() for c in np.array_split(np.asarray(seeds, dtype=np.int64), parts) if len(c)]
+
+
+def evaluate_task(task: dict[str, Any]) -> list[dict]:
+    """One scenario's episodes for a block of seeds (runs in any process; see :func:`evaluate`)."""
+    torch.set_num_threads(1)
+    source, expert, sid = task["source"], task["expert"], task["scenario"]
+    policy = CheckpointPolicy(source, task["device"]) if source is not None else None
+    render = task["render"]
+    env = ma.parallel_env(sid, render_mode="rgb_array" if render else None,
+                          **evaluation_overrides(sid, task["noise"], "on_faults" if policy or expert else "never"))
+    name = source["algo"] if source else "expert" if expert else "none"
+    records = []
+    try:
         act = episode_policy(env, policy, expert)
-        for i, seed in enumerate(seeds):
-            frames = [] if render is not None and not records and i == 0 else None
-            metrics = run_episode(env, act, seed, frames)
+        for i, seed in enumerate(task["seeds"]):
+            frames = [] if render is not None and i == 0 else None
+            metrics = run_episode(env, act, int(seed), frames)
             if frames:
                 save_gif(frames, render, env.metadata["render_fps"])
-            name = state["algo"] if state else "expert" if expert else "none"
-            records.append({"scenario": sid, "seed": seed, "algo": name,
-                            "checkpoint": str(checkpoint) if checkpoint else None, "noise": noise, **metrics})
+            records.append({"scenario": sid, "seed": int(seed), "algo": name, "checkpoint": task["checkpoint"],
+                            "noise": task["noise"], **metrics})
+    finally:
         env.close()
     return records
 
@@ -128,7 +197,8 @@ def _mean(values: list) -> float:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="pz-eval", description="Evaluate a recovery controller.")
-    parser.add_argument("checkpoint", nargs="?", type=Path, help="a pz-train checkpoint (omit with --algo none)")
+    parser.add_argument("checkpoint", nargs="?", type=Path,
+                        help="a pz-train checkpoint (.pt) or pz-export program (.pt2); omit with --algo none/expert")
     parser.add_argument("--algo", choices=("ppo-attn", "ppo", "none", "expert"),
                         help="check the checkpoint's algo; 'none' is the no-recovery reference, 'expert' the "
                              "hand-written expert reference")
@@ -139,7 +209,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--noise", type=float, default=0.01, help="sensor noise sigma in m/s^2 (paper: 0.01)")
     parser.add_argument("--render", type=Path, help="write the first episode as an animated GIF")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--workers", type=int, default=1, help="local processes running episodes in parallel")
+    parser.add_argument("--ray", metavar="ADDRESS", help="run the episodes as Ray tasks: 'auto' (a running "
+                        "cluster, else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
     args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
     if args.algo in ("none", "expert") and args.checkpoint is not None:
         parser.error(f"--algo {args.algo} evaluates a reference controller: give no checkpoint")
     if args.algo not in ("none", "expert") and args.checkpoint is None:
@@ -156,8 +231,9 @@ def main(argv: list[str] | None = None) -> None:
         records = evaluate(None if args.algo in ("none", "expert") else args.checkpoint, args.scenario,
                            range(args.seed, args.seed + args.episodes),
                            algo=args.algo if args.algo in ("ppo", "ppo-attn", "expert") else None,
-                           noise=args.noise, render=args.render, device=args.device)
-    except (ConfigError, CheckpointError) as exc:
+                           noise=args.noise, render=args.render, device=args.device, workers=args.workers,
+                           ray=args.ray)
+    except (ConfigError, CheckpointError, ScaleOutError, ValueError) as exc:
         print(f"pz-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     write_records(records, args.out)

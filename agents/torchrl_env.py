@@ -16,6 +16,7 @@ import torch
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from tensordict import TensorDictBase
 from tensordict.nn import set_composite_lp_aggregate
+from torchrl.collectors import Collector
 from torchrl.envs import PettingZooWrapper, RewardSum, TransformedEnv
 
 import mixedautonomy_env as ma
@@ -92,3 +93,21 @@ def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True,
     base = wrapper(env=NumericInfoWrapper(SeedCycle(env, seeds) if seeds else env), return_state=False)
     keys = [(g, "reward") for g in base.group_map]
     return TransformedEnv(base, RewardSum(in_keys=keys, out_keys=[(g, "episode_reward") for g, _ in keys]))
+
+
+class SeededCollector(Collector):
+    """TorchRL's single-env ``Collector`` seeded the way a worker of the local multi-process collector
+    is: ``set_seed(s)`` seeds the env with ``s`` and this process's torch and numpy with ``s``, then
+    resets. ``pz-train --ray`` runs one per Ray worker (``RayCollector``), so the same seeds give the
+    same batches as ``--workers`` with as many local processes (tested)."""
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        torch.set_num_threads(1)
+        out = super().set_seed(seed, static_seed=static_seed)
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        self.reset()
+        return out
+
+    def __repr__(self) -> str:  # Ray prefixes each log line of the actor with this
+        return "SeededCollector"

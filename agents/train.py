@@ -1,9 +1,10 @@
 """pz-train: train the recovery controller (``ppo-attn``) or its baseline (``ppo``) with TorchRL.
 
     pz-train --algo ppo-attn --scenario merge_1 [--frames N] [--seed S] [--workers N] [--out DIR]
-             [--config FILE] [--device cpu|cuda] [--quiet]
+             [--config FILE] [--device cpu|cuda] [--quiet] [--ray auto|HOST:PORT]
 
-A TorchRL ``Collector`` (``--workers`` > 1: one env per process) gathers batches from the env under
+A TorchRL ``Collector`` (``--workers`` > 1: one env per process; ``--ray``: TorchRL's ``RayCollector``
+with one env per Ray worker, the learner in this process, the same batches) gathers batches from the env under
 its act-only-on-faults gate; GAE runs over whole trajectories; the critic is fit on every step and
 the actor (``ClipPPOLoss`` without a critic, per-head entropy, KL early stopping) only on the steps
 under recovery control. The policy starts at nominal (``agents.config`` lists every choice). Each
@@ -42,8 +43,9 @@ import mixedautonomy_env as ma
 from agents.checkpoint import save_checkpoint
 from agents.config import ALGOS, TrainConfig, discounts, load_train_config
 from agents.policy import build_modules
-from agents.torchrl_env import make_env
+from agents.torchrl_env import SeededCollector, make_env
 from mixedautonomy_env.config import ConfigError, config_to_dict
+from mixedautonomy_env.scaleout import ScaleOutError, connect
 
 logger = logging.getLogger(__name__)
 
@@ -115,10 +117,10 @@ class Trainer:
     """One training run of one scenario."""
 
     def __init__(self, cfg: TrainConfig, scenario: str, seed: int, out: Path, workers: int = 1,
-                 device: str = "cpu", quiet: bool = False) -> None:
+                 device: str = "cpu", quiet: bool = False, ray: str | None = None) -> None:
         set_composite_lp_aggregate(True).set()  # one joint log-probability over all agents
         warnings.filterwarnings("ignore", message="You are using a composite distribution, yet your log-prob")
-        self.seed, self.out, self.workers, self.quiet = seed, out, workers, quiet
+        self.seed, self.out, self.workers, self.quiet, self.ray = seed, out, workers, quiet, ray
         self.device = resolve_device(device)
         self.scenario = ma.load_scenario(scenario)
         self.overrides = training_overrides(cfg)
@@ -160,11 +162,30 @@ class Trainer:
         total = -(-self.cfg.frames // per_batch) * per_batch  # whole batches, at least `frames`
         kwargs = dict(frames_per_batch=per_batch, total_frames=total, policy_device=self.device,
                       env_device="cpu", storing_device="cpu", auto_register_policy_transforms=False)
-        if self.workers > 1:
+        if self.ray is not None:
+            collector = self._ray_collector(make, kwargs)
+        elif self.workers > 1:
             collector = Collector(make, self.actor, num_collectors=self.workers, sync=True, **kwargs)
         else:
             collector = Collector(make(), self.actor, **kwargs)
         collector.set_seed(self.seed)
+        return collector
+
+    def _ray_collector(self, make, kwargs: dict[str, Any]):
+        """``workers`` Ray actors, one env each (:class:`agents.torchrl_env.SeededCollector`), batches
+        gathered in worker order as the local multi-process collector does; the weights go to the
+        actors after every update. Ray restarts an actor that dies once (its next batch is retried)."""
+        from torchrl.collectors.distributed import RayCollector
+
+        connect(self.ray)
+        if kwargs["frames_per_batch"] % self.workers:
+            raise ConfigError(f"--ray: frames_per_batch ({kwargs['frames_per_batch']}) must divide by --workers "
+                              f"({self.workers})")
+        own = {k: kwargs.pop(k) for k in ("auto_register_policy_transforms",)}
+        collector = RayCollector([make] * self.workers, self.actor, collector_class=SeededCollector,
+                                 num_collectors=self.workers, sync=True, collector_kwargs=own,
+                                 remote_configs={"num_cpus": 1, "max_restarts": 1, "max_task_retries": 1}, **kwargs)
+        collector.update_policy_weights_()  # set up the weight sync (the actors start from these weights)
         return collector
 
     def run(self) -> Path:
@@ -324,7 +345,7 @@ class Trainer:
 
     def _resolved(self) -> dict[str, Any]:
         return {"train": dataclasses.asdict(self.cfg), "scenario": config_to_dict(self.scenario),
-                "env_overrides": self.overrides, "seed": self.seed, "workers": self.workers,
+                "env_overrides": self.overrides, "seed": self.seed, "workers": self.workers, "ray": self.ray,
                 "device": str(self.device), "groups": list(self.groups),
                 "versions": {"torch": torch.__version__, "mixedautonomy": ma.__version__,
                              "sumo": ma.networks.sumo_version()}}
@@ -383,6 +404,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--frames", type=int, help="total env steps to collect (default: the config's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="env processes collecting in parallel")
+    parser.add_argument("--ray", metavar="ADDRESS", help="collect on --workers Ray workers: 'auto' (a running "
+                        "cluster, else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
     parser.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>__<algo>__<seed>__<time>)")
     parser.add_argument("--config", type=Path, help="a TOML file overriding configs/train/<algo>.toml")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (falls back to the CPU without CUDA)")
@@ -407,12 +430,17 @@ def train(args: argparse.Namespace) -> Path:
         ma.load_scenario(args.scenario)
         overrides = {"frames": args.frames} if args.frames else None
         cfg = load_train_config(args.algo, args.config, overrides)
-    except ConfigError as exc:
+        if args.ray is not None:
+            per_batch = min(cfg.frames_per_batch, cfg.frames)
+            if per_batch % args.workers:
+                raise ConfigError(f"--ray: frames_per_batch ({per_batch}) must divide by --workers ({args.workers})")
+            connect(args.ray)
+    except (ConfigError, ScaleOutError) as exc:
         print(f"pz-train: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     out = args.out or Path("runs") / f"{args.scenario}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     torch.set_num_threads(1)
-    trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet)
+    trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet, args.ray)
     final = trainer.run()
     from agents.curves import write_curves
     from agents.evaluate import evaluate, summary_table, write_records

@@ -1,7 +1,7 @@
 """pz-leaderboard: score submissions, score the references, show and render the leaderboard.
 
-    pz-leaderboard score SUBMISSION_DIR [--split dev|test|unseen] [--workers N] [--trusted]
-    pz-leaderboard baselines [--split ...] [--workers N] [--only none ppo ppo-attn]
+    pz-leaderboard score SUBMISSION_DIR [--split dev|test|unseen] [--workers N | --ray ADDRESS] [--trusted]
+    pz-leaderboard baselines [--split ...] [--workers N | --ray ADDRESS] [--only none ppo ppo-attn]
     pz-leaderboard show [--split dev]
     pz-leaderboard render --out DIR [--splits dev unseen]
     pz-leaderboard validate SUBMISSION_DIR
@@ -12,11 +12,12 @@ configs/leaderboard/suite.toml), ``--test-seeds FILE`` (or $MIXEDAUTONOMY_TEST_S
 ``score`` runs the submission in the bubblewrap sandbox (``leaderboard/README.md``); it stops with
 exit status 2 before recording anything when bwrap is missing or cannot build the sandbox here.
 ``--trusted`` skips the sandbox: only for a submission you trust (your own, on your machine). The
-references (``baselines``) are the suite's own code and always run trusted.
+references (``baselines``) are the suite's own code and always run trusted. ``--ray auto|HOST:PORT``
+runs every episode as a Ray task (``mixedautonomy_env.scaleout``); only this process writes the database.
 
 Exit status: 0 on success; 1 when a scored run failed (``score``, ``baselines``: the run is still
 recorded in the database, its reason is printed to stderr; the raw detail is in the operator log,
-``DB.operator.log``); 2 for a bad config or submission folder, or no sandbox.
+``DB.operator.log``); 2 for a bad config or submission folder, no sandbox, or an unreachable --ray address.
 """
 
 from __future__ import annotations
@@ -30,12 +31,18 @@ from leaderboard.sandbox import SandboxUnavailableError
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import SPLITS, load_suite, read_test_seeds
 from mixedautonomy_env.config import ConfigError
+from mixedautonomy_env.scaleout import ScaleOutError
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--db", type=Path, default=Path("leaderboard.sqlite"))
     p.add_argument("--suite", type=Path)
     p.add_argument("--test-seeds", type=Path)
+
+
+def _ray(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ray", metavar="ADDRESS", help="score every episode as a Ray task: 'auto' (a running cluster, "
+                   "else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -45,12 +52,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("submission", type=Path)
     p.add_argument("--split", choices=SPLITS, default="dev")
     p.add_argument("--workers", type=int, default=1)
+    _ray(p)
     p.add_argument("--trusted", action="store_true",
                    help="run the policy without the sandbox (only for a submission you trust)")
     _common(p)
     p = sub.add_parser("baselines", help="score the references (no recovery, ppo, ppo-attn)")
     p.add_argument("--split", choices=SPLITS, default="dev")
     p.add_argument("--workers", type=int, default=1)
+    _ray(p)
     p.add_argument("--only", nargs="+", default=())
     _common(p)
     p = sub.add_parser("show", help="print the ranked table")
@@ -69,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
     try:
         failed = _dispatch(args)
-    except (ConfigError, SubmissionError, SandboxUnavailableError) as exc:
+    except (ConfigError, SubmissionError, SandboxUnavailableError, ScaleOutError) as exc:
         print(f"pz-leaderboard: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     if failed:
@@ -89,11 +98,11 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
     seeds = read_test_seeds(args.test_seeds) or None
     if args.command == "score":
         run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
-                            test_seeds=seeds, trusted=args.trusted)
+                            test_seeds=seeds, trusted=args.trusted, ray=args.ray)
         failed += _report(args.db, run)
     elif args.command == "baselines":
         runs = scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
-                                        test_seeds=seeds, only=tuple(args.only))
+                                        test_seeds=seeds, only=tuple(args.only), ray=args.ray)
         for run in runs.values():
             failed += _report(args.db, run)
     elif args.command == "show":

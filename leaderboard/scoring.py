@@ -14,8 +14,10 @@ crash of the scorer; nothing else in the database is affected.
 from __future__ import annotations
 
 import contextlib
+import io
 import multiprocessing
 import shutil
+import tarfile
 import tempfile
 import time
 import traceback
@@ -35,6 +37,7 @@ from mixedautonomy_env.config import ConfigError, merge_tables
 from mixedautonomy_env.networks import cache_root
 from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
 from mixedautonomy_env.protocol import evaluation_overrides
+from mixedautonomy_env.scaleout import connect, run_tasks
 
 
 def env_overrides(suite: Suite, scenario: str) -> dict[str, Any]:
@@ -154,8 +157,12 @@ def private_paths(db: str | Path, suite: Suite) -> list[Path]:
 
 def score(folder: str | Path | None, *, suite: Suite | None = None, split: str = "dev", db: str | Path,
           workers: int = 1, test_seeds: tuple[int, ...] | None = None, reference: str | None = None,
-          trusted: bool = False) -> int:
+          trusted: bool = False, ray: str | None = None) -> int:
     """Score a submission folder (or, with ``reference``, one of the suite's references); return the run id.
+
+    ``workers`` > 1 scores the scenarios in that many local processes; ``ray`` (an address, see
+    :mod:`mixedautonomy_env.scaleout`) runs every episode as a Ray task instead, and this process
+    alone writes the database. The numbers are the same either way.
 
     The submission is copied (regular files only, within the size cap) and runs in the sandbox unless
     ``trusted``; :class:`leaderboard.sandbox.SandboxUnavailableError` (raised before anything is recorded)
@@ -163,6 +170,8 @@ def score(folder: str | Path | None, *, suite: Suite | None = None, split: str =
     """
     suite = suite or load_suite()
     scenarios, seeds = suite.scenarios(split), suite.seeds(split, test_seeds)
+    if ray is not None:  # before anything is recorded: an unreachable address is the caller's error
+        connect(ray)
     box = jail(private_paths(db, suite)) if folder is not None and not trusted else None
     conn = store.connect(db)
     store.reap_dead(conn)
@@ -183,7 +192,10 @@ def score(folder: str | Path | None, *, suite: Suite | None = None, split: str =
             shared = {"suite": suite.path, "db": str(db), "run_id": run_id, "seeds": list(seeds),
                       "submission": _payload(sub) if sub else None,
                       "jail": {"bwrap": box.bwrap, "mode": box.mode} if box else None}
-            results = _run([{**shared, "scenario": sid} for sid in scenarios], workers)
+            if ray is not None:
+                results = _run_ray(shared, suite, scenarios, seeds, staged, conn, ray)
+            else:
+                results = _run([{**shared, "scenario": sid} for sid in scenarios], workers)
             failed = [r["reason"] for r in results if r["status"] != "complete"]
             store.finish_run(conn, run_id, "failed" if failed else "complete", reasons.join(failed) or None)
         except BaseException as exc:
@@ -253,8 +265,89 @@ def _run(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[
     return results
 
 
+def _run_ray(shared: dict[str, Any], suite: Suite, scenarios: tuple[str, ...], seeds: tuple[int, ...],
+             staged: Path | None, conn, address: str) -> list[dict[str, Any]]:
+    """Every (scenario, seed) episode as a Ray task (:func:`episode_task`); this process writes each
+    finished episode to the database in its own transaction, as :func:`score_task` does. The first
+    failure stops the run (the tasks not yet finished are cancelled); a task whose worker dies or
+    that runs past :func:`task_timeout` is run once more, then recorded as that episode's failure."""
+    archive = _pack(staged) if staged is not None else None
+    tasks = [{"suite": suite, "scenario": sid, "seed": seed, "index": i, "submission": shared["submission"],
+              "archive": archive, "jail": shared["jail"]} for sid in scenarios for i, seed in enumerate(seeds)]
+    done = dict.fromkeys(scenarios, 0)
+    base = {k: shared[k] for k in ("db", "run_id")}
+    outcomes = run_tasks(episode_task, tasks, ray=address, retries=1, timeout_s=task_timeout(suite))
+    try:
+        for outcome in outcomes:
+            task = tasks[outcome.index]
+            sid, result = task["scenario"], outcome.value
+            if outcome.error is not None:
+                result = {"status": "failed", "category": "scorer-error",
+                          "detail": "a scoring task failed on the Ray cluster", "raw": outcome.error}
+            if result["status"] != "complete":
+                failure = ScoringError(result["category"], result["detail"], result.get("raw", ""))
+                failure.output = result.get("output", "")
+                return [_failed({**base, "scenario": sid}, failure, task["index"], done[sid])]
+            store.add_episode(conn, shared["run_id"], sid, task["seed"], composite(result["metrics"]),
+                              result["metrics"])
+            done[sid] += 1
+    finally:
+        outcomes.close()
+    return [{"scenario": sid, "status": "complete", "reason": None, "episodes": n} for sid, n in done.items()]
+
+
+def task_timeout(suite: Suite) -> float:
+    """Wall seconds one episode task may run on Ray: the policy's budget plus its start-up, plus
+    10 minutes for the simulation itself."""
+    return suite.limits.episode_seconds + suite.limits.startup_seconds + 600.0
+
+
+def episode_task(task: dict[str, Any]) -> dict[str, Any]:
+    """One episode (runs in any process, e.g. a Ray worker): ``{"status": "complete", "metrics": ...}``
+    or ``{"status": "failed", "category", "detail", "raw", "output"}``. The submission travels as an
+    archive of its staged copy, unpacked into a private temporary folder; nothing is written to the
+    database here."""
+    sid, suite = task["scenario"], task["suite"]
+    scratch = Path(tempfile.mkdtemp(prefix="lb-task-"))
+    env = None
+    try:
+        submission = task["submission"]
+        if task["archive"] is not None:
+            submission = {**submission, "folder": str(_unpack(task["archive"], scratch / "submission"))}
+        env = ma.parallel_env(sid, **env_overrides(suite, sid))
+        box = Jail(**task["jail"]) if task.get("jail") else None
+        metrics = _episode(env, submission, box, suite, task["index"], task["seed"])
+        return {"status": "complete", "metrics": metrics}
+    except ScoringError as failure:
+        return {"status": "failed", "category": failure.category, "detail": failure.detail, "raw": failure.raw,
+                "output": getattr(failure, "output", "")}
+    except Exception as exc:  # noqa: BLE001 - the scorer's own failure, recorded
+        return {"status": "failed", "category": "scorer-error", "detail": f"{_name(exc)} while scoring the episode",
+                "raw": traceback.format_exc()}
+    finally:
+        if env is not None:
+            env.close()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _pack(folder: Path) -> bytes:
+    """The staged submission (regular files only) as an uncompressed tar archive."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        tar.add(folder, arcname=".")
+    return buf.getvalue()
+
+
+def _unpack(archive: bytes, dest: Path) -> Path:
+    dest.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(archive), mode="r") as tar:
+        tar.extractall(dest, filter="data")
+    return dest
+
+
 def score_references(*, suite: Suite | None = None, split: str = "dev", db: str | Path, workers: int = 1,
-                     test_seeds: tuple[int, ...] | None = None, only: tuple[str, ...] = ()) -> dict[str, int]:
+                     test_seeds: tuple[int, ...] | None = None, only: tuple[str, ...] = (),
+                     ray: str | None = None) -> dict[str, int]:
     """Score the suite's references (the no-recovery reference and the frozen baselines). References
     are the suite's own code (the expert imports this project), so they run trusted: unsandboxed,
     under the same limits."""
@@ -265,5 +358,5 @@ def score_references(*, suite: Suite | None = None, split: str = "dev", db: str 
             raise ConfigError(f"no reference {name!r} in the suite; references: {', '.join(suite.references)}")
         folder = suite.reference_dir(name)
         out[name] = score(folder, suite=suite, split=split, db=db, workers=workers, test_seeds=test_seeds,
-                          reference=name, trusted=True)
+                          reference=name, trusted=True, ray=ray)
     return out
