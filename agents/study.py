@@ -1,6 +1,6 @@
 """pz-study: rerun the TS2RLA paper's study on our suite and mark each of its claims.
 
-    pz-study [--plan FILE|NAME] [--out DIR] [--workers N] [--resume] [--dry-run]
+    pz-study [--plan FILE|NAME] [--out DIR] [--workers N] [--ray [ADDRESS]] [--resume] [--dry-run]
 
 A plan (``configs/study/paper.toml``, the full study; ``configs/study/smoke.toml``, a tiny one) fixes
 the seen and unseen variants, the algos, training seeds, frames per run, held-out evaluation seeds,
@@ -29,6 +29,12 @@ degrees of freedom), and the change in percent of the reference's mean over vari
 *held* when our effect has the paper's sign and its interval excludes 0, *contradicted* when it has the
 opposite sign and the interval excludes 0, *not held* when the interval includes 0, *n/a* when there
 are too few pairs.
+
+``--ray [auto|HOST:PORT]`` connects to a Ray cluster (``auto`` without one starts a local cluster that
+the subprocesses join) and hands its address to every subprocess: each pz-train collects on
+``RAY_TRAIN_WORKERS`` Ray workers (its learner stays here), each pz-eval runs its episodes as Ray
+tasks; ``--workers`` still bounds the subprocesses at once. The CPU time printed then counts this
+machine's processes only, not the cluster's.
 
 ``--resume`` continues a study in ``OUT`` (the plan must be the one it started with); without it a
 folder that already holds a study is refused. A killed study loses at most the runs in flight.
@@ -61,6 +67,8 @@ from typing import Any
 
 import numpy as np
 
+from mixedautonomy_env.scaleout import ScaleOutError
+
 ALGOS = ("ppo-attn", "ppo")
 REFERENCES = ("none", "expert")
 SYSTEM_ORDER = ALGOS + REFERENCES
@@ -75,6 +83,7 @@ DEFAULT_EPISODE_S = {"bottleneck": 2.0, "bottleneck_2": 4.0, "bottleneck_unseen"
                      "grid": 0.6, "grid_1": 1.1, "grid_unseen": 0.9, "merge": 0.9}
 DEFAULT_TRAIN_STARTUP_S = 6.0  # pz-train: imports, env probe, export, checkpointing
 DEFAULT_EVAL_STARTUP_S = 3.5  # pz-eval: imports (torch)
+RAY_TRAIN_WORKERS = 2  # Ray actors collecting for each pz-train under --ray
 DEFAULT_TRAIN_EVAL_EPISODES = 5  # pz-train's own final evaluation (agents.config.TrainConfig.eval_episodes)
 
 
@@ -426,8 +435,10 @@ def child_env() -> dict[str, str]:
 class Study:
     """A plan's study in an output folder."""
 
-    def __init__(self, plan: Plan, out: Path, workers: int = 1, echo: Callable[[str], None] = print) -> None:
+    def __init__(self, plan: Plan, out: Path, workers: int = 1, echo: Callable[[str], None] = print,
+                 ray: str | None = None) -> None:
         self.plan, self.out, self.workers, self.echo = plan, out, workers, echo
+        self.ray = ray  # a Ray GCS address (HOST:PORT) passed on to every pz-train and pz-eval
         self.runs_dir, self.eval_dir = out / "runs", out / "eval"
         self.logs_dir, self.tmp_dir = out / "logs", out / "eval" / ".tmp"
         self.train_config_path = out / "train_config.toml" if plan.train_config else None
@@ -476,6 +487,8 @@ class Study:
                "--frames", str(frames), "--seed", str(run.seed), "--out", str(self.run_dir(run)), "--quiet"]
         if self.train_config_path is not None:
             cmd += ["--config", str(self.train_config_path)]
+        if self.ray is not None:
+            cmd += ["--ray", self.ray, "--workers", str(RAY_TRAIN_WORKERS)]
         fam = p.families[run.variant]
         own_eval = int(p.train_config.get("eval_episodes", DEFAULT_TRAIN_EVAL_EPISODES))
         est = (p.cost.train_startup_s + frames / p.cost.frames_per_s(run.variant, fam)
@@ -502,7 +515,8 @@ class Study:
             tmp = self.tmp_dir / f"{system}__{'+'.join(variants)}__{i}.jsonl"
             head = [str(checkpoint), "--algo", algo] if checkpoint is not None else ["--algo", algo]
             cmds.append([sys.executable, "-m", "agents.evaluate", *head, "--scenario", *variants,
-                         "--episodes", str(count), "--seed", str(first), "--out", str(tmp)])
+                         "--episodes", str(count), "--seed", str(first), "--out", str(tmp),
+                         *(["--ray", self.ray] if self.ray is not None else [])])
             tmp_files.append(tmp)
         fam = p.families[variants[0]]
         episodes = len(variants) * len(p.eval_seeds)
@@ -1453,11 +1467,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--resume", action="store_true", help="continue the study in --out: finished runs and "
                         "complete evaluation files are kept")
     parser.add_argument("--dry-run", action="store_true", help="print the plan's CPU estimate and exit")
-    parser.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread over a Ray cluster "
-                        "(not available yet)")
+    parser.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread over a Ray cluster: "
+                        "'auto' (a running one, else a local one) or HOST:PORT of a Ray head; every pz-train collects "
+                        f"on {RAY_TRAIN_WORKERS} Ray workers and every pz-eval runs its episodes as Ray tasks")
     args = parser.parse_args(argv)
-    if args.ray is not None:
-        parser.error("--ray is not available yet: needs the Ray extra (issue 13)")
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     return args
@@ -1473,7 +1486,12 @@ def main(argv: list[str] | None = None) -> None:
     try:
         plan = load_plan(args.plan)
         out = args.out if args.out is not None else Path(plan.output)
-        study = Study(plan, out, args.workers, echo=lambda s: print(s, flush=True))
+        ray = None
+        if args.ray is not None and not args.dry_run:
+            from mixedautonomy_env.scaleout import connect
+
+            ray = connect(args.ray)  # 'auto' may start a local cluster: the subprocesses join this one
+        study = Study(plan, out, args.workers, echo=lambda s: print(s, flush=True), ray=ray)
         if args.dry_run:
             print(f"pz-study: plan {plan.path} -> {out}")
             print(study.describe_estimate(study.estimate(), "estimate of the whole plan"))
@@ -1485,7 +1503,7 @@ def main(argv: list[str] | None = None) -> None:
             rc = study.run(resume=args.resume)
         finally:
             signal.signal(signal.SIGTERM, previous)
-    except PlanError as exc:
+    except (PlanError, ScaleOutError) as exc:
         print(f"pz-study: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     raise SystemExit(rc)

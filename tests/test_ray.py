@@ -5,6 +5,7 @@ optional extra: ``mixedautonomy[ray]``; the README's test install includes it)."
 
 from __future__ import annotations
 
+import json
 import os
 import sqlite3
 import sys
@@ -140,3 +141,24 @@ def test_pz_train_on_ray_gives_the_local_weights(cluster, tmp_path):
     same = [i for i, name in enumerate(header) if name not in ("fps",)]
     rows = [[[r.split(",")[i] for i in same] for r in log[1:]] for log in logs]
     assert len(rows[0]) == 3 and rows[0] == rows[1]  # batches 2 and 3 were collected with the updated weights
+
+
+def test_pz_study_on_ray_runs_end_to_end(cluster, tmp_path, capsys):
+    from test_study import TINY
+
+    from agents import study
+    from agents.evaluate import evaluate
+
+    plan = tmp_path / "plan.toml"
+    plan.write_text(TINY)
+    with pytest.raises(SystemExit) as exc:
+        study.main(["--plan", str(plan), "--out", str(tmp_path / "study"), "--workers", "2", "--ray", cluster])
+    log = capsys.readouterr()
+    assert exc.value.code == 0, log.out + log.err
+    assert (tmp_path / "study" / "claims.md").is_file() and "--ray" in (tmp_path / "study" / "logs").glob(
+        "train__*.log").__next__().read_text()
+    for ref in ("none", "expert"):
+        got = [json.loads(line) for line in (tmp_path / "study" / "eval" / "figure_eight_1" / f"{ref}.jsonl")
+               .read_text().splitlines()]
+        want = evaluate(None, ["figure_eight_1"], range(10000, 10002), algo=ref if ref == "expert" else None)
+        assert [{**r, "system": ref} for r in want] == got

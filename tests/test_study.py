@@ -69,9 +69,7 @@ def test_a_bad_plan_is_an_error_naming_the_key(tmp_path, capsys, edit, key):
     assert not (tmp_path / "out").exists()
 
 
-def test_ray_is_refused_and_shipped_plans_load(capsys):
-    code, _, err = _main(capsys, "--plan", "smoke", "--ray")
-    assert code == 2 and "not available yet: needs the Ray extra (issue 13)" in err
+def test_shipped_plans_load():
     smoke = study.load_plan("smoke")
     assert set(smoke.algos) == {"ppo-attn", "ppo"} and len(set(smoke.families[v] for v in smoke.seen)) >= 2
     paper = study.load_plan("paper")
