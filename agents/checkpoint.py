@@ -23,12 +23,8 @@ def save_checkpoint(path: Path, *, algo: str, scenario: str, family: str, model:
                     action_bounds: tuple[float, float], actor: torch.nn.Module, critic: torch.nn.Module,
                     optimizer: torch.optim.Optimizer | None, frames: int, train: dict[str, Any]) -> None:
     """Write a checkpoint so that a crash during the write never leaves a broken file behind."""
-    state = {
-        "format": FORMAT, "algo": algo, "scenario": scenario, "family": family,
-        "model": dataclasses.asdict(model), "action_bounds": list(action_bounds), "frames": frames,
-        "train": train, "actor": actor.state_dict(), "critic": critic.state_dict(),
-        "optimizer": optimizer.state_dict() if optimizer is not None else None,
-    }
+    state = checkpoint_state(algo=algo, scenario=scenario, family=family, model=model, action_bounds=action_bounds,
+                             actor=actor, critic=critic, optimizer=optimizer, frames=frames, train=train)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name, dir=path.parent)
     os.close(fd)
@@ -38,6 +34,18 @@ def save_checkpoint(path: Path, *, algo: str, scenario: str, family: str, model:
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def checkpoint_state(*, algo: str, scenario: str, family: str, model: ModelConfig,
+                     action_bounds: tuple[float, float], actor: torch.nn.Module, critic: torch.nn.Module,
+                     optimizer: torch.optim.Optimizer | None, frames: int, train: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint file holds, in memory (``load_checkpoint`` returns the same)."""
+    return {
+        "format": FORMAT, "algo": algo, "scenario": scenario, "family": family,
+        "model": dataclasses.asdict(model), "action_bounds": list(action_bounds), "frames": frames,
+        "train": train, "actor": actor.state_dict(), "critic": critic.state_dict(),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+    }
 
 
 def load_checkpoint(path: str | Path, *, algo: str | None = None, family: str | None = None) -> dict[str, Any]:

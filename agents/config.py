@@ -118,6 +118,8 @@ class TrainConfig:
     seed_pool: int = 64
     checkpoint_every: int = 5  # batches between checkpoints
     eval_episodes: int = 5  # final evaluation episodes
+    curve_every: int = 0  # batches between validation evaluations for the learning curves (0: none)
+    curve_episodes: int = 2  # validation episodes each time (seeds 90000+, agents.validation)
     eval_seed: int = 10_000  # their first seed
     model: ModelConfig = field(default_factory=ModelConfig)
 
@@ -151,7 +153,7 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
     data["algo"] = algo
     data.setdefault("model", {})["attention"] = algo == "ppo-attn"
     cfg = build_config(TrainConfig, data)
-    for name in ("frames", "frames_per_batch", "epochs", "minibatch", "checkpoint_every"):
+    for name in ("frames", "frames_per_batch", "epochs", "minibatch", "checkpoint_every", "curve_episodes"):
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(cfg, name)}")
     if cfg.gamma is not None and not 0 < cfg.gamma <= 1 or cfg.lmbda is not None and not 0 <= cfg.lmbda <= 1:

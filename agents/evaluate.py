@@ -50,7 +50,7 @@ class CheckpointPolicy:
 
     def __init__(self, source: dict, device: str = "cpu") -> None:
         self.device = torch.device(device)
-        if source["kind"] == "pt2":
+        if source.get("kind") == "pt2":
             self.module = torch.export.load(io.BytesIO(source["program"])).module().to(self.device)
         else:  # a load_policy_source() result, or a checkpoint's state itself
             state = source["state"] if source.get("kind") == "checkpoint" else source

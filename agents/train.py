@@ -40,10 +40,11 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 import mixedautonomy_env as ma
-from agents.checkpoint import save_checkpoint
+from agents.checkpoint import checkpoint_state, save_checkpoint
 from agents.config import ALGOS, TrainConfig, discounts, load_train_config
 from agents.policy import build_modules
 from agents.torchrl_env import SeededCollector, make_env
+from agents.validation import Validation
 from mixedautonomy_env.config import ConfigError, config_to_dict
 from mixedautonomy_env.scaleout import ScaleOutError, connect
 
@@ -156,7 +157,8 @@ class Trainer:
                                       eps=cfg.adam_eps)
         self.frames = 0
 
-    def _collector(self) -> Collector:
+    def collector(self) -> Collector:
+        """The batch collector of this run (local processes, or Ray actors with ``ray``), seeded."""
         make = functools.partial(make_env, self.scenario.id, self.overrides, seeds=self.seeds)
         per_batch = min(self.cfg.frames_per_batch, self.cfg.frames)
         total = -(-self.cfg.frames // per_batch) * per_batch  # whole batches, at least `frames`
@@ -195,7 +197,10 @@ class Trainer:
         (self.out / "config.json").write_text(json.dumps(self._resolved(), indent=2))
         log = _Log(self.out)
         bar = _progress(self.cfg.frames, self.quiet)
-        collector = self._collector()
+        collector = self.collector()
+        every = self.cfg.curve_every
+        validation = Validation(self.scenario.id, self.cfg.curve_episodes, self.out) if every > 0 else None
+        batches = -(-self.cfg.frames // min(self.cfg.frames_per_batch, self.cfg.frames))
         start, returns, batch_no = time.perf_counter(), [], 0
         last = self.out / "checkpoints" / "last.pt"
         try:
@@ -209,6 +214,9 @@ class Trainer:
                 row = {"batch": batch_no, "frames": self.frames, "fps": fps,
                        "mean_return": float(np.mean(returns[-10:])) if returns else float("nan"),
                        "episodes": len(returns), **stats}
+                if validation is not None:
+                    due = batch_no % every == 0 or batch_no == batches
+                    row.update(validation(self.state()) if due else dict.fromkeys(validation.keys, float("nan")))
                 log.write(row)
                 bar.update(data.batch_size.numel())
                 bar.set_postfix(fps=f"{fps:.0f}", ret=f"{row['mean_return']:.2f}", ctrl=f"{stats['control']:.0%}")
@@ -216,6 +224,8 @@ class Trainer:
                     self._save(last)
         finally:
             collector.shutdown()
+            if validation is not None:
+                validation.close()
             bar.close()
             log.close()
         final = self.out / "checkpoints" / "final.pt"
@@ -337,6 +347,12 @@ class Trainer:
             agents = d.present.sum().clamp(min=1.0)
             out[f"entropy_{group}"] = float(head_entropy(d, 16).sum() / agents)
         return out
+
+    def state(self) -> dict[str, Any]:
+        """The run's checkpoint contents now, in memory (what ``_save`` writes)."""
+        return checkpoint_state(algo=self.cfg.algo, scenario=self.scenario.id, family=self.scenario.family,
+                                model=self.cfg.model, action_bounds=self.bounds, actor=self.actor, critic=self.critic,
+                                optimizer=None, frames=self.frames, train=dataclasses.asdict(self.cfg))
 
     def _save(self, path: Path) -> None:
         save_checkpoint(path, algo=self.cfg.algo, scenario=self.scenario.id, family=self.scenario.family,

@@ -112,7 +112,7 @@ def test_training_is_reproducible(tmp_path, tiny_config):
 def test_updates_use_only_steps_under_recovery_control(tmp_path, tiny_config):
     cfg = load_train_config("ppo", tiny_config, {"frames": 600, "frames_per_batch": 600})
     trainer = Trainer(cfg, "figure_eight_1", seed=3, out=tmp_path, quiet=True)
-    collector = trainer._collector()
+    collector = trainer.collector()
     data = next(iter(collector))
     collector.shutdown()
     under = data["next", "cav", "info", "under_control"][:, 0]

@@ -34,7 +34,7 @@ def batch(tmp_path_factory):
     """One 600-frame batch on figure_eight_1 from the fresh (seed 3) ppo policy: it holds steps
     inside and outside recovery windows."""
     trainer = _trainer(tmp_path_factory.mktemp("collect"))
-    collector = trainer._collector()
+    collector = trainer.collector()
     data = next(iter(collector))
     collector.shutdown()
     under = data["next", "cav", "info", "under_control"][:, 0]
