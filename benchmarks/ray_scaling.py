@@ -4,17 +4,18 @@ Scoring: the leaderboard's scoring of a Python submission (the heuristic example
 sandbox is not what is measured) on a suite, in episodes/s: local ``workers`` 1 and 2 against a
 local Ray cluster of 1 and 2 CPUs (``ray`` = its address; every episode a Ray task). Collection:
 ``pz-train``'s collector alone (no PPO updates), in frames/s: local ``--workers`` 1 and 2 against
-``--ray`` with 1 and 2 Ray actors. Medians over ``--reps``. Then the per-task costs, and what a
-cluster of k nodes would give from them: the driver's own per-episode cost (receiving a result and
-one SQLite transaction) and the learner's update time bound the scaling. Usage::
+``--ray`` with 1 and 2 Ray actors. Medians over ``--reps`` after one warm-up run each. Then the
+per-task costs, and what a cluster of k nodes would give from them: the driver's own per-episode
+cost (receiving a result and one SQLite transaction) and the learner's update time bound the scaling. Usage::
 
-    python benchmarks/ray_scaling.py [--reps 3] [--suite tests/data/suite_small.toml]
+    python benchmarks/ray_scaling.py [--reps 3] [--suite tests/data/suite_small.toml] [--seeds 6]
                                      [--scenario grid_0] [--batches 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sqlite3
 import statistics
 import tempfile
@@ -80,6 +81,8 @@ def driver_cost_s(n: int = 200) -> float:
 
 
 def median_of(fn, reps: int) -> float:
+    """Median of ``reps`` calls after one warm-up call (process pools, Ray workers, network caches)."""
+    fn()
     return statistics.median(fn() for _ in range(reps))
 
 
@@ -90,9 +93,10 @@ def main() -> None:
     parser.add_argument("--scenario", default="grid_0", help="the collection benchmark's scenario")
     parser.add_argument("--batches", type=int, default=3)
     parser.add_argument("--frames-per-batch", type=int, default=1000)
+    parser.add_argument("--seeds", type=int, default=6, help="dev seeds per scenario (1..N)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    suite = load_suite(args.suite)
+    suite = dataclasses.replace(load_suite(args.suite), dev_seeds=tuple(range(1, args.seeds + 1)))
     rows = []
     for k in (1, 2):
         local = median_of(lambda k=k: scoring_rate(suite, k, None)[0], args.reps)

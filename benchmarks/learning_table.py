@@ -1,0 +1,70 @@
+"""The learning study's table (issue 10) from a pz-study output folder.
+
+    pz-study --plan learning --workers 2 --out runs/study/learning
+    python benchmarks/learning_table.py runs/study/learning [--plan learning] > docs/learning/study.md
+
+Per variant (each family's seen variant and its unseen one): the headline metric (mean speed km/h;
+outflow veh/h on the bottleneck) of none, expert, ppo and ppo-attn, where a trained system's value on
+an evaluation seed is the mean over its training seeds (``agents.study.load_results``); then the paired
+differences by evaluation seed ppo-attn - none, ppo-attn - ppo and ppo-attn - expert with 95%
+t-intervals and paired t-test p-values, and mean crashes per episode. A row is marked **beats none**
+when ppo-attn - none is positive with p < 0.05 and ppo-attn has no more crashes than none (mean).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from agents.study import load_plan, load_results, paired_arrays, paired_stat
+from agents.validation import headline_metric
+
+SYSTEMS = ("none", "expert", "ppo", "ppo-attn")
+
+
+def fmt(st) -> str:
+    return f"{st.diff:+.2f} [{st.lo:+.2f}, {st.hi:+.2f}] (p {st.p:.2g})"
+
+
+def rows(plan, results) -> list[str]:
+    out = ["| variant | metric | none | expert | ppo | ppo-attn | ppo-attn - none | ppo-attn - ppo | "
+           "ppo-attn - expert | crashes none / ppo / ppo-attn | verdict |", "|" + "---|" * 11]
+    for variant in plan.variants:
+        metric = headline_metric(plan.families[variant])
+        if any((s, variant) not in results for s in SYSTEMS):
+            out.append(f"| {variant} | {metric} | (incomplete) |" + " |" * 8)
+            continue
+        mean = {s: paired_arrays(results[(s, variant)], results[(s, variant)], metric)[0].mean() for s in SYSTEMS}
+        vs = {b: paired_stat(*paired_arrays(results[("ppo-attn", variant)], results[(b, variant)], metric))
+              for b in ("none", "ppo", "expert")}
+        crash = {s: paired_arrays(results[(s, variant)], results[(s, variant)], "crashes")[0].mean()
+                 for s in ("none", "ppo", "ppo-attn")}
+        beats = vs["none"].diff > 0 and vs["none"].p < 0.05 and crash["ppo-attn"] <= crash["none"]
+        role = "seen" if variant in plan.seen else "unseen"
+        out.append(f"| {variant} ({role}) | {metric} | " + " | ".join(f"{mean[s]:.2f}" for s in SYSTEMS)
+                   + f" | {fmt(vs['none'])} | {fmt(vs['ppo'])} | {fmt(vs['expert'])} | "
+                   + " / ".join(f"{crash[s]:.2f}" for s in ("none", "ppo", "ppo-attn"))
+                   + f" | {'**beats none**' if beats else 'no'} |")
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("out", type=Path, help="the pz-study output folder")
+    parser.add_argument("--plan", default="learning")
+    args = parser.parse_args()
+    plan = load_plan(args.plan)
+    results = load_results(plan, args.out)
+    n = len(plan.eval_seeds)
+    print(f"Held-out evaluation seeds {plan.eval_seeds[0]}-{plan.eval_seeds[-1]} ({n}), training seeds "
+          f"{list(plan.train_seeds)}, {plan.frames[plan.seen[0]]} frames per run; paired by evaluation seed.\n")
+    print("\n".join(rows(plan, results)))
+    cost = args.out / "cost.json"
+    if cost.is_file():
+        c = json.loads(cost.read_text())
+        print(f"\nCPU time of the study (all subprocesses): {c.get('total_cpu_s', 0) / 3600:.2f} h")
+
+
+if __name__ == "__main__":
+    main()
