@@ -117,7 +117,7 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
     if render is not None and (workers > 1 or ray is not None):
         raise ValueError("--render writes the first episode from this process: use it without --workers/--ray")
     base = {"source": source, "expert": algo == "expert", "noise": noise, "device": device,
-            "checkpoint": str(checkpoint) if checkpoint else None}
+            "checkpoint": str(checkpoint) if checkpoint else None, "one_thread": workers > 1 or ray is not None}
     tasks = [{**base, "scenario": sid, "seeds": chunk, "render": render if i == 0 and j == 0 else None}
              for i, sid in enumerate(scenarios) for j, chunk in enumerate(_chunks(seeds, workers, ray))]
     out: dict[int, list[dict]] = {}
@@ -138,7 +138,8 @@ def _chunks(seeds: list[int], workers: int, ray: str | None) -> list[list[int]]:
 
 def evaluate_task(task: dict[str, Any]) -> list[dict]:
     """One scenario's episodes for a block of seeds (runs in any process; see :func:`evaluate`)."""
-    torch.set_num_threads(1)
+    if task["one_thread"]:  # a worker process beside others: one torch thread each
+        torch.set_num_threads(1)
     source, expert, sid = task["source"], task["expert"], task["scenario"]
     policy = CheckpointPolicy(source, task["device"]) if source is not None else None
     render = task["render"]
