@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import re
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -56,25 +58,29 @@ def binary_run(env: ma.MixedAutonomyEnv, seed: int) -> tuple[float, int, int]:
     return duration, round(ups * duration), round(end / env.config.sim_step)
 
 
-def libsumo_loop(env: ma.MixedAutonomyEnv, seeds: range) -> list[float]:
-    """SUMO steps/s of a bare libsumo loop (``load``, then ``simulationStep`` only, no reads) over the
-    binary's span, with the env's files, options and edge-data request, one per seed."""
-    import libsumo
+BARE_LOOP = """
+import json, sys, time
+import libsumo
+args, steps = json.loads(sys.argv[1]), int(sys.argv[2])
+libsumo.start(["sumo", *args])
+t0 = time.perf_counter()
+for _ in range(steps):
+    libsumo.simulationStep()
+print(steps / (time.perf_counter() - t0))
+libsumo.close()
+"""
 
+
+def libsumo_loop(env: ma.MixedAutonomyEnv, seed: int) -> float:
+    """SUMO steps/s of a bare libsumo loop (``simulationStep`` only, no reads, loading excluded)
+    over the binary's span with the env's files, options and edge-data request; in a child process,
+    so that it does not take this process's libsumo from the envs."""
     start, end = env.episode_span
-    steps = round(end / env.config.sim_step)
-    rates = []
     with tempfile.TemporaryDirectory() as tmp:
-        extra = ["-a", write_edge_data_request(tmp, start, end)]
-        libsumo.start(["sumo", *env.sumo_args(1), *extra])
-        for seed in seeds:
-            libsumo.load([*env.sumo_args(seed), *extra])
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                libsumo.simulationStep()
-            rates.append(steps / (time.perf_counter() - t0))
-        libsumo.close()
-    return rates
+        args = [*env.sumo_args(seed), "-a", write_edge_data_request(tmp, start, end)]
+        out = subprocess.run([sys.executable, "-c", BARE_LOOP, json.dumps(args), str(round(end / env.config.sim_step))],
+                             capture_output=True, text=True, check=True).stdout
+    return float(out.split()[-1])
 
 
 def env_run(env: ma.MixedAutonomyEnv, seed: int, act: bool = True, timers: dict | None = None):
@@ -144,6 +150,11 @@ def med(xs) -> float:
     return statistics.median(list(xs))
 
 
+def paired(rates: list[float], base: list[float]) -> float:
+    """Median over seeds of a rate over the base rate of the same seed."""
+    return med(r / b for r, b in zip(rates, base))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=5)
@@ -157,10 +168,15 @@ def main() -> None:
         cfg = probe.config
         load1 = libsumo_load(probe, args.reps, 1)
         load_warm = libsumo_load(probe, args.reps, 1 + cfg.warmup_steps * cfg.sims_per_step)
-        bins = [binary_run(probe, s) for s in seeds]
-        bin_rate = med(b[2] / b[0] for b in bins)
-        bin_vrate = med(b[1] / b[0] for b in bins)
-        bare_rate = med(libsumo_loop(probe, seeds))
+        k = cfg.sims_per_step
+        bins, bares, free, nominal = [], [], [], []
+        for s in seeds:  # interleaved per seed: a change of machine load hits every column alike
+            bins.append(binary_run(probe, s))
+            bares.append(libsumo_loop(probe, s))
+            for act, runs in ((True, free), (False, nominal)):
+                env = ma.parallel_env(sid, faults=[]) if act else ma.parallel_env(sid, **NOMINAL)
+                runs.append(env_run(env, s, act=act))
+                env.close()
 
         env = ma.parallel_env(sid, faults=[])
         env.reset(seed=0)
@@ -169,11 +185,7 @@ def main() -> None:
             t0 = time.perf_counter()
             env.reset(seed=100 + r)
             resets.append(time.perf_counter() - t0)
-        free = [env_run(env, s) for s in seeds]
         env.close()
-        nominal_env = ma.parallel_env(sid, **NOMINAL)
-        nominal = [env_run(nominal_env, s, act=False) for s in seeds]
-        nominal_env.close()
         faulty_env = ma.parallel_env(sid)
         faulty_env.reset(seed=0)
         faulty, shares = [], []
@@ -183,15 +195,14 @@ def main() -> None:
                 shares.append(sum(timers.values()) / faulty[-1][0])
         faulty_env.close()
 
-        k = cfg.sims_per_step
-        env_rate = med(r[1] * k / r[0] for r in free)
+        bin_rate, bin_vrate = [b[2] / b[0] for b in bins], [b[1] / b[0] for b in bins]
+        rate, vrate = [r[1] * k / r[0] for r in free], [r[2] / r[0] for r in free]
+        n_rate, n_vrate = [r[1] * k / r[0] for r in nominal], [r[2] / r[0] for r in nominal]
         rows.append({
-            "sid": sid, "bin": bin_rate, "bare": bare_rate, "env_steps": env_rate / k, "ratio": env_rate / bin_rate,
-            "vratio": med(r[2] / r[0] for r in free) / bin_vrate, "in_sumo": med(r[3] for r in free),
-            "nominal_steps": med(r[1] / r[0] for r in nominal),
-            "nominal_ratio": med(r[1] * k / r[0] for r in nominal) / bin_rate,
-            "nominal_vratio": med(r[2] / r[0] for r in nominal) / bin_vrate,
-            "nominal_bare": med(r[1] * k / r[0] for r in nominal) / bare_rate,
+            "sid": sid, "bin": med(bin_rate), "bare": med(bares), "env_steps": med(rate) / k,
+            "ratio": paired(rate, bin_rate), "vratio": paired(vrate, bin_vrate), "in_sumo": med(r[3] for r in free),
+            "nominal_steps": med(n_rate) / k, "nominal_ratio": paired(n_rate, bin_rate),
+            "nominal_vratio": paired(n_vrate, bin_vrate), "nominal_bare": paired(n_rate, bares),
             "nominal_in_sumo": med(r[3] for r in nominal),
             "reset_ms": 1e3 * med(resets), "load_ms": 1e3 * load1, "load_warm_ms": 1e3 * load_warm,
             "fault_step": med(f[0] / f[1] for f in faulty) / med(r[0] / r[1] for r in free),
@@ -217,7 +228,8 @@ def main() -> None:
     for r in rows:
         print(f"{r['sid']:16s} {r['fault_step']:15.2f} {r['fault_vstep']:19.2f} {r['machinery']:15.1%}")
     print("\nst/s: SUMO steps per second (env steps x sims_per_step); vst/s: vehicle-steps per second; ratios are")
-    print("env / binary except 'vs libsumo' (nominal env / bare libsumo loop);")
+    print("medians over seeds of env / binary of the same seed, except 'vs libsumo' (nominal env / bare libsumo")
+    print("loop); seeds run interleaved (binary, libsumo, random, nominal per seed);")
     print("'in SUMO': share of the env's wall time inside SUMO's simulationStep; 'machinery': share of the faulty")
     print("env's step time spent in injectors, detectors, recovery windows and metrics.")
 
