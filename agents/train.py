@@ -208,7 +208,7 @@ class Trainer:
                 batch_no += 1
                 self.frames += data.batch_size.numel()
                 returns += self._finished_returns(data)
-                stats = self._update(data)
+                stats = self.update(data)
                 collector.update_policy_weights_()
                 fps = self.frames / (time.perf_counter() - start)
                 row = {"batch": batch_no, "frames": self.frames, "fps": fps,
@@ -221,7 +221,7 @@ class Trainer:
                 bar.update(data.batch_size.numel())
                 bar.set_postfix(fps=f"{fps:.0f}", ret=f"{row['mean_return']:.2f}", ctrl=f"{stats['control']:.0%}")
                 if batch_no % self.cfg.checkpoint_every == 0:
-                    self._save(last)
+                    self.save(last)
         finally:
             collector.shutdown()
             if validation is not None:
@@ -229,8 +229,8 @@ class Trainer:
             bar.close()
             log.close()
         final = self.out / "checkpoints" / "final.pt"
-        self._save(final)
-        self._save(last)
+        self.save(final)
+        self.save(last)
         return final
 
     def _finished_returns(self, data) -> list[float]:
@@ -259,7 +259,7 @@ class Trainer:
         """A shuffled split of range(n) into about equal minibatches of at most ``minibatch``."""
         return torch.randperm(n, device=self.device).tensor_split(max(1, -(-n // self.cfg.minibatch)))
 
-    def _update(self, data) -> dict[str, float]:
+    def update(self, data) -> dict[str, float]:
         """PPO on one batch: up to ``epochs`` epochs, each the actor's minibatches of its steps (until
         the approximate KL passes ``kl_target``) then the critic's minibatches of all steps."""
         batch = self.recovery_batch(data)
@@ -349,12 +349,13 @@ class Trainer:
         return out
 
     def state(self) -> dict[str, Any]:
-        """The run's checkpoint contents now, in memory (what ``_save`` writes)."""
+        """The run's checkpoint contents now, in memory (what ``save`` writes)."""
         return checkpoint_state(algo=self.cfg.algo, scenario=self.scenario.id, family=self.scenario.family,
                                 model=self.cfg.model, action_bounds=self.bounds, actor=self.actor, critic=self.critic,
                                 optimizer=None, frames=self.frames, train=dataclasses.asdict(self.cfg))
 
-    def _save(self, path: Path) -> None:
+    def save(self, path: Path) -> None:
+        """Write the run's checkpoint (weights, optimiser, configs) to ``path`` atomically."""
         save_checkpoint(path, algo=self.cfg.algo, scenario=self.scenario.id, family=self.scenario.family,
                         model=self.cfg.model, action_bounds=self.bounds, actor=self.actor, critic=self.critic,
                         optimizer=self.optim, frames=self.frames, train=dataclasses.asdict(self.cfg))

@@ -61,7 +61,7 @@ def collection_rate(scenario: str, workers: int, ray_address: str | None, batche
             frames += next(it).numel()
         rate = frames / (time.perf_counter() - t0)
         t1 = time.perf_counter()
-        trainer._update(data)
+        trainer.update(data)
         update_s = time.perf_counter() - t1
         collector.shutdown()
     return rate, update_s

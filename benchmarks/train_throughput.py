@@ -50,7 +50,7 @@ def frames_per_second(algo: str, scenario: str, frames: int, seed: int, workers:
     cfg = load_train_config(algo, overrides={"frames": frames, "frames_per_batch": min(3000, frames)})
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, scenario, seed, Path(tmp), workers=workers, quiet=True)
-        update = trainer._update
+        update = trainer.update
         spent = [0.0]
 
         def timed(data):
@@ -59,7 +59,7 @@ def frames_per_second(algo: str, scenario: str, frames: int, seed: int, workers:
                 return update(data)
             finally:
                 spent[0] += time.perf_counter() - t
-        trainer._update = timed
+        trainer.update = timed
         t0 = time.perf_counter()
         trainer.run()
         wall = time.perf_counter() - t0

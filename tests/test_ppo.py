@@ -75,7 +75,7 @@ def test_fresh_policy_deterministic_actions_are_exactly_nominal(attention, light
 def test_fresh_policy_drives_exactly_like_no_recovery(tmp_path, scenario, algo):
     trainer = _trainer(tmp_path, algo, scenario)
     ckpt = tmp_path / "fresh.pt"
-    trainer._save(ckpt)
+    trainer.save(ckpt)
     mine = evaluate(ckpt, [scenario], range(1001, 1003))
     none = evaluate(None, [scenario], range(1001, 1003))
     assert all(a["recovery_steps"] > 0 for a in mine), "a window opened and the policy was asked to act"
@@ -124,7 +124,7 @@ def test_the_loss_reads_the_advantages_gae_wrote_on_any_device(tmp_path, batch):
     moved = trainer.recovery_batch(_CudaLike(batch.clone()))
     assert torch.equal(moved.actor["advantage"], reference.actor["advantage"]), "GAE wrote into the moved copy"
     seen = _record_losses(trainer)
-    trainer._update(_CudaLike(batch.clone()))
+    trainer.update(_CudaLike(batch.clone()))
     per_epoch = len(seen["actor"]) // trainer.cfg.epochs
     read = torch.cat([td["advantage"] for td in seen["actor"][:per_epoch]]).reshape(-1).sort().values
     assert torch.allclose(read, reference.actor["advantage"].reshape(-1).sort().values)
@@ -140,7 +140,7 @@ def test_the_loss_reads_the_advantages_gae_wrote_on_any_device(tmp_path, batch):
 def test_actor_trains_on_controlled_steps_and_critic_on_every_step(tmp_path, batch):
     trainer = _trainer(tmp_path, kl_target=0.0)
     seen = _record_losses(trainer)
-    stats = trainer._update(batch.clone())
+    stats = trainer.update(batch.clone())
     under = batch["next", "cav", "info", "under_control"][:, 0]
     n_ctrl, n_all, epochs = int(under.sum()), len(under), trainer.cfg.epochs
     actor_flags = torch.cat([td["next", "cav", "info", "under_control"][:, 0] for td in seen["actor"]])
@@ -157,7 +157,7 @@ def test_actor_trains_on_controlled_steps_and_critic_on_every_step(tmp_path, bat
     # off: the actor trains on every step too
     trainer = _trainer(tmp_path, kl_target=0.0, recovery_steps_only=False)
     seen = _record_losses(trainer)
-    trainer._update(batch.clone())
+    trainer.update(batch.clone())
     assert sum(td.batch_size.numel() for td in seen["actor"]) == epochs * n_all
 
 
@@ -165,7 +165,7 @@ def test_kl_early_stopping_stops_the_actor_and_lowers_its_rate(tmp_path, batch):
     trainer = _trainer(tmp_path, kl_target=1e-9, minibatch=16, epochs=3)
     lr = trainer.optim.param_groups[0]["lr"]
     seen = _record_losses(trainer)
-    stats = trainer._update(batch.clone())
+    stats = trainer.update(batch.clone())
     # the first step starts at the collecting policy (KL ~ 0); the next minibatch sees KL > 1e-9
     assert stats["actor_updates"] == 1 and stats["kl_stop_epoch"] == 1 and len(seen["actor"]) == 2
     n_all = batch.batch_size.numel()
@@ -173,7 +173,7 @@ def test_kl_early_stopping_stops_the_actor_and_lowers_its_rate(tmp_path, batch):
     assert stats["lr"] == pytest.approx(lr / 1.5)
     free = _trainer(tmp_path, kl_target=0.0, minibatch=16, epochs=3)
     n_ctrl = int(batch["next", "cav", "info", "under_control"][:, 0].sum())
-    assert free._update(batch.clone())["actor_updates"] == 3 * -(-n_ctrl // 16)
+    assert free.update(batch.clone())["actor_updates"] == 3 * -(-n_ctrl // 16)
 
 
 def test_discounts_follow_the_step_length_and_overrides_win(tmp_path):
@@ -193,7 +193,7 @@ def test_discounts_follow_the_step_length_and_overrides_win(tmp_path):
 def test_old_checkpoints_without_new_model_fields_still_load(tmp_path):
     trainer = _trainer(tmp_path, "ppo", "grid_0")
     ckpt = tmp_path / "new.pt"
-    trainer._save(ckpt)
+    trainer.save(ckpt)
     state = load_checkpoint(ckpt)
     old = dict(state, model={k: v for k, v in state["model"].items() if k != "light_actions"})
     old["model"]["a_future_field"] = 1
