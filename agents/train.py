@@ -215,7 +215,7 @@ class Trainer:
                        "mean_return": float(np.mean(returns[-10:])) if returns else float("nan"),
                        "episodes": len(returns), **stats}
                 if validation is not None:
-                    due = batch_no % every == 0 or batch_no == batches
+                    due = batch_no % every == 0 or (batch_no == batches and batches >= every)
                     row.update(validation(self.state()) if due else dict.fromkeys(validation.keys, float("nan")))
                 log.write(row)
                 bar.update(data.batch_size.numel())
