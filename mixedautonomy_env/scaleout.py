@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 import socket
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -25,7 +24,7 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
-RAY_HELP = ('install it with: pip install -c requirements/lock.txt "mixedautonomy[ray]"')
+RAY_HELP = 'install it with: pip install -c requirements/lock.txt "mixedautonomy[ray]"'
 
 
 class ScaleOutError(RuntimeError):
@@ -203,7 +202,3 @@ def _again(i: int, why: str, queue: list[int], attempts: list[int], retries: int
     else:
         yield Outcome(i, error=f"{why}, {attempts[i]} time(s)", attempts=attempts[i])
 
-
-def default_workers() -> int:
-    """The CPUs this process may use (``os.sched_getaffinity``), at least 1."""
-    return max(1, len(os.sched_getaffinity(0)))
