@@ -1400,11 +1400,7 @@ def write_plots(rep: Report) -> list[Path]:
         if rep.systems:
             axes.flat[0].legend(fontsize=8)
         fig.suptitle(f"{fam}: means over {len(p.eval_seeds)} evaluation seeds, 95% intervals")
-        fig.tight_layout()
-        path = folder / f"family_{fam}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save_figure(plt, fig, folder / f"family_{fam}.png"))
     for v in p.seen:
         fig, ax = plt.subplots(figsize=(6, 4))
         drawn = 0
@@ -1423,12 +1419,16 @@ def write_plots(rep: Report) -> list[Path]:
         ax.set_xlabel("frames")
         ax.set_ylabel("mean return (last 10 episodes)")
         ax.set_title(f"learning curves: {v}")
-        fig.tight_layout()
-        path = folder / f"learning_{v}.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save_figure(plt, fig, folder / f"learning_{v}.png"))
     return written
+
+
+def _save_figure(plt, fig, path: Path) -> Path:
+    """Lay out, write (PNG, 90 dpi) and close ``fig``; return ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def learning_curve(path: Path) -> tuple[list[float], list[float]]:

@@ -679,31 +679,30 @@ class Kernel:
                 del self._cavs[vid]
             cav_ids = tuple(self._cavs)
             lane_pos, lane_id, leader, follower = self._lane_pos, self._lane_id, self._leader, self._follower
-            gaps, speed_of, inf = self._gaps, self._speed, math.inf
+            gaps, speed_of = self._gaps, self._speed
+
+            def neighbour(other: str, gap: float, behind: str, ids_out: list, speed_out: list,
+                          gap_out: list) -> None:
+                """Record a leader/follower ``other`` (or none) with its speed and its bumper gap
+                (SUMO's gap plus the minGap of ``behind``, the vehicle behind in the pair)."""
+                ids_out.append(other)
+                if not other:
+                    speed_out.append(0.0)
+                    gap_out.append(math.inf)
+                    return
+                i = row.get(other)
+                speed_out.append(speeds[i] if i is not None else speed_of(other))
+                own = gaps.get(behind)
+                gap_out.append(gap + (own if own is not None else self._min_gap_of(behind)))
+
             for vid in cav_ids:
                 c_speed.append(speeds[row[vid]])
                 c_pos.append(lane_pos(vid))
                 lanes.append(lane_id(vid))
                 lead, gap = leader(vid, LOOKAHEAD)
-                leaders.append(lead)
-                if lead:
-                    i = row.get(lead)
-                    l_speed.append(speeds[i] if i is not None else speed_of(lead))
-                    own = gaps.get(vid)
-                    l_gap.append(gap + (own if own is not None else self._min_gap_of(vid)))
-                else:
-                    l_speed.append(0.0)
-                    l_gap.append(inf)
+                neighbour(lead, gap, vid, leaders, l_speed, l_gap)
                 fol, gap = follower(vid, LOOKAHEAD)
-                followers.append(fol)
-                if fol:
-                    i = row.get(fol)
-                    f_speed.append(speeds[i] if i is not None else speed_of(fol))
-                    theirs = gaps.get(fol)
-                    f_gap.append(gap + (theirs if theirs is not None else self._min_gap_of(fol)))
-                else:
-                    f_speed.append(0.0)
-                    f_gap.append(inf)
+                neighbour(fol, gap, fol, followers, f_speed, f_gap)
         lights = self.info.lights if self.info else ()
         states = tuple(map(self._tl_state, lights))
         edges = self._approach_edges
