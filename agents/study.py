@@ -83,7 +83,8 @@ DEFAULT_EPISODE_S = {"bottleneck": 2.0, "bottleneck_2": 4.0, "bottleneck_unseen"
                      "grid": 0.6, "grid_1": 1.1, "grid_unseen": 0.9, "merge": 0.9}
 DEFAULT_TRAIN_STARTUP_S = 6.0  # pz-train: imports, env probe, export, checkpointing
 DEFAULT_EVAL_STARTUP_S = 3.5  # pz-eval: imports (torch)
-RAY_TRAIN_WORKERS = 2  # Ray actors collecting for each pz-train under --ray
+RAY_TRAIN_WORKERS = 1  # Ray actors per pz-train under --ray: one, so that trainings running at once can never
+                       # each hold part of what they need on a small cluster and wait for the rest
 DEFAULT_TRAIN_EVAL_EPISODES = 5  # pz-train's own final evaluation (agents.config.TrainConfig.eval_episodes)
 
 
