@@ -668,8 +668,11 @@ class Study:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(proc.pid, 15)
 
-    def run(self, resume: bool = False) -> int:
-        """Train and evaluate what is not done yet, then write tables, plots, claims and cost.json."""
+    def run(self, resume: bool = False, references_only: bool = False) -> int:
+        """Train and evaluate what is not done yet, then write tables, plots, claims and cost.json.
+
+        ``references_only``: evaluate the references only (no training), e.g. while training defaults
+        are still being settled; a later ``--resume`` keeps their files."""
         self.prepare_out(resume)
         start_wall, start_usage = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
         full = self.estimate()
@@ -686,7 +689,7 @@ class Study:
         cost.setdefault("invocations", []).append(invocation)
 
         queue: deque[Task] = deque()
-        for run in self.train_runs():
+        for run in () if references_only else self.train_runs():
             if self.checkpoint(run).is_file():
                 self.skipped.append(f"train {run.variant} {run.algo} seed {run.seed}")
                 self.echo(f"[skip] train {run.variant} {run.algo} seed {run.seed}: {self.checkpoint(run)} exists")
@@ -1471,6 +1474,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread over a Ray cluster: "
                         "'auto' (a running one, else a local one) or HOST:PORT of a Ray head; every pz-train collects "
                         f"on {RAY_TRAIN_WORKERS} Ray workers and every pz-eval runs its episodes as Ray tasks")
+    parser.add_argument("--references-only", action="store_true", help="evaluate only the references (none, "
+                        "expert), no training; a later --resume keeps their files")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
@@ -1501,7 +1506,7 @@ def main(argv: list[str] | None = None) -> None:
             return
         previous = signal.signal(signal.SIGTERM, _interrupt)  # a terminated study stops its subprocesses too
         try:
-            rc = study.run(resume=args.resume)
+            rc = study.run(resume=args.resume, references_only=args.references_only)
         finally:
             signal.signal(signal.SIGTERM, previous)
     except (PlanError, ScaleOutError) as exc:
