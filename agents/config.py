@@ -25,6 +25,13 @@ advantages say otherwise:
   moves the narrow CAV TanhNormal (spread 0.3 m/s^2 on a +-3 range) much further in KL than the
   lights' categorical, so one fixed rate either stops the figure eight after one step per batch (3e-4:
   KL 0.025-0.05 per step) or leaves the grid's lights nearly still (1e-4: KL 0.002 per batch).
+* **One ratio for the joint action** (``ratio = "joint"``, the default) or one per agent
+  (``ratio = "agent"``, MAPPO-style: each present agent's ratio is clipped on its own, the surrogate,
+  clip fraction and KL are means over present agents; the per-agent log-probabilities of the
+  collecting policy are recomputed before the update, exactly: they sum to the stored joint one).
+  The per-agent form was tried on the figure eight for issue 10 (``docs/learning/README.md``): at the
+  same KL target it moved the policy no further per batch (per-agent KL 0.001-0.004 at lr_max) and
+  did not beat no recovery on validation seeds, so the joint ratio stays the default.
 * **Separate actor and critic** (their networks share no parameters): one Adam with a group each
   (actor ``lr``, ``critic_lr`` 1e-3, eps 1e-5), gradients clipped per network at ``max_grad_norm``
   15 / ``critic_max_grad_norm`` 10, so that only outliers are clipped (pre-clip norms are logged;
@@ -98,6 +105,10 @@ class TrainConfig:
     lmbda: float | None = None  # None: gamma x lambda = 1 - 2 step / H (GAE looks half as far)
     horizon_s: Horizons = field(default_factory=Horizons)
     clip_epsilon: float = 0.2
+    # "agent": one ratio per agent (MAPPO-style: each agent's ratio clipped on its own, the surrogate,
+    # the clip fraction and the KL are means over present agents); "joint": one ratio of the joint
+    # action of all agents (TorchRL's ClipPPOLoss on the summed log-probability)
+    ratio: Literal["agent", "joint"] = "joint"
     kl_target: float = 0.02  # the actor stops for the batch once the approximate KL exceeds this (0: never)
     entropy_cav: float = 0.0  # entropy coefficient of the CAV head (joint entropy of its agents)
     entropy_tl: float = 0.01  # ... of the light head

@@ -87,6 +87,16 @@ def head_entropy(dist, samples: int = 1) -> torch.Tensor:
     return -dist.log_prob(value).mean(0).sum(-1)
 
 
+def agent_log_probs(dist, steps) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each agent's log-probability of its action and its presence, all heads side by side: ([B, A],
+    [B, A]); an empty slot has log-probability 0 and presence 0."""
+    lps, present = [], []
+    for key, d in dist.dists.items():
+        lps.append(d.log_prob(steps[key]).reshape(d.present.shape))
+        present.append(d.present)
+    return torch.cat(lps, -1), torch.cat(present, -1)
+
+
 class RecoveryPPOLoss(ClipPPOLoss):
     """TorchRL's ``ClipPPOLoss`` on the actor alone, with one entropy coefficient per head.
 
@@ -255,6 +265,50 @@ class Trainer:
         actor = flat[control] if self.cfg.recovery_steps_only else flat
         return Batch(actor, flat, float(control.float().mean()))
 
+    def agent_ratio_loss(self, steps, old_lp: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``ratio = "agent"``: PPO's clipped surrogate with one ratio per present agent and the step's
+        shared advantage (normalised over the minibatch), averaged over present agents; the entropy
+        bonus per head as the joint loss has it. ``old_lp`` [B, A]: the collecting policy's per-agent
+        log-probabilities (:meth:`old_agent_log_probs`). ``kl`` is E[r - 1 - log r] per agent."""
+        dist = self.actor.get_dist(steps)
+        lp, present = agent_log_probs(dist, steps)
+        log_ratio = (lp - old_lp) * present
+        ratio = log_ratio.exp()
+        adv = steps["advantage"].reshape(-1, 1)
+        adv = (adv - adv.mean()) / adv.std().clamp(min=1e-6) if adv.numel() > 1 else adv
+        eps = self.cfg.clip_epsilon
+        surrogate = torch.minimum(ratio * adv, ratio.clamp(1.0 - eps, 1.0 + eps) * adv)
+        n = present.sum().clamp(min=1.0)
+        coeffs = {"cav": self.cfg.entropy_cav, "tl": self.cfg.entropy_tl}
+        entropy = sum(coeffs[g] * head_entropy(d).mean() for (g, _), d in dist.dists.items() if coeffs[g])
+        with torch.no_grad():
+            kl = ((ratio - 1.0 - log_ratio) * present).sum() / n
+            clipped = (((ratio - 1.0).abs() > eps).to(ratio.dtype) * present).sum() / n
+        return {"loss_objective": -(surrogate * present).sum() / n,
+                "loss_entropy": -entropy if torch.is_tensor(entropy) else torch.zeros(()),
+                "clip_fraction": clipped, "kl": kl}
+
+    @torch.no_grad()
+    def old_agent_log_probs(self, steps) -> torch.Tensor:
+        """[B, A] per-agent log-probabilities of the batch's actions under the actor as it is now (before
+        the update: the collecting policy's weights, whose joint log-probability the collector stored)."""
+        parts = [agent_log_probs(self.actor.get_dist(steps[i]), steps[i])[0]
+                 for i in torch.arange(steps.batch_size.numel()).split(4096)]
+        return torch.cat(parts) if parts else torch.zeros(0)
+
+    def _actor_step_loss(self, steps, old_lp: torch.Tensor | None) -> tuple[torch.Tensor, dict[str, float]]:
+        """(loss, logs) of one actor minibatch; logs hold ``kl`` (before this step), the objective,
+        the entropy loss and the clip fraction."""
+        if old_lp is not None:
+            out = self.agent_ratio_loss(steps, old_lp)
+            kl = float(out["kl"])
+        else:
+            out = self.loss(steps)
+            kl = float(out["mean_ratio"] - 1.0 + out["kl_approx"])  # E[r - 1 - log r] before this step
+        logs = {"kl": kl, "loss_objective": out["loss_objective"].item(), "loss_entropy": out["loss_entropy"].item(),
+                "clip_fraction": float(out["clip_fraction"])}
+        return out["loss_objective"] + out["loss_entropy"], logs
+
     def _minibatches(self, n: int) -> tuple[torch.Tensor, ...]:
         """A shuffled split of range(n) into about equal minibatches of at most ``minibatch``."""
         return torch.randperm(n, device=self.device).tensor_split(max(1, -(-n // self.cfg.minibatch)))
@@ -277,21 +331,20 @@ class Trainer:
                                                         "grad_norm_actor", "clipped_actor", "loss_critic",
                                                         "grad_norm_critic", "clipped_critic")}
         actor_on = n_actor > 0
+        old_lp = self.old_agent_log_probs(batch.actor) if actor_on and cfg.ratio == "agent" else None
         for epoch in range(cfg.epochs):
             for idx in self._minibatches(n_actor) if actor_on else ():
-                out = self.loss(batch.actor[idx])
-                kl = float(out["mean_ratio"] - 1.0 + out["kl_approx"])  # E[r - 1 - log r] before this step
-                if cfg.kl_target and kl > cfg.kl_target:
+                loss, step_logs = self._actor_step_loss(batch.actor[idx], None if old_lp is None else old_lp[idx])
+                if cfg.kl_target and step_logs["kl"] > cfg.kl_target:
                     actor_on, stats["kl_stop_epoch"] = False, epoch + 1
                     break
                 self.optim.zero_grad()
-                (out["loss_objective"] + out["loss_entropy"]).backward()
+                loss.backward()
                 norm = _clip(actor_params, cfg.max_grad_norm)
                 self.optim.step()
                 stats["actor_updates"] += 1
-                logs["loss_objective"].append(out["loss_objective"].item())
-                logs["loss_entropy"].append(out["loss_entropy"].item())
-                logs["clip_fraction"].append(out["clip_fraction"].item())
+                for k in ("loss_objective", "loss_entropy", "clip_fraction"):
+                    logs[k].append(step_logs[k])
                 logs["grad_norm_actor"].append(norm)
                 logs["clipped_actor"].append(float(norm > cfg.max_grad_norm > 0))
             for idx in self._minibatches(n_all):
@@ -306,7 +359,7 @@ class Trainer:
         stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
         stats.update(value_mean=float(critic.mean), value_std=float(critic.std))
         if n_actor:
-            stats.update(self.policy_diagnostics(batch.actor))
+            stats.update(self.policy_diagnostics(batch.actor, old_lp))
             self._adapt_lr(bool(stats["kl_stop_epoch"]), stats["kl"])
         stats["lr"] = self.optim.param_groups[0]["lr"]
         return stats
@@ -337,12 +390,20 @@ class Trainer:
         return 0.5 * loss.mean()
 
     @torch.no_grad()
-    def policy_diagnostics(self, steps) -> dict[str, float]:
-        """After an update, on the actor's steps: the approximate KL to the collecting policy and each
-        head's entropy per present agent (nats)."""
+    def policy_diagnostics(self, steps, old_lp: torch.Tensor | None = None) -> dict[str, float]:
+        """After an update, on the actor's steps: the approximate KL to the collecting policy (of the
+        joint action; per agent with ``old_lp``, :meth:`old_agent_log_probs`) and each head's entropy
+        per present agent (nats)."""
         dist = self.actor.get_dist(steps)
-        log_ratio = dist.log_prob(steps.select(*self.action_keys)).reshape(-1) - steps["sample_log_prob"].reshape(-1)
-        out = {"kl": float((log_ratio.exp() - 1.0 - log_ratio).mean())}
+        if old_lp is not None:
+            lp, present = agent_log_probs(dist, steps)
+            log_ratio = (lp - old_lp) * present
+            kl = float(((log_ratio.exp() - 1.0 - log_ratio) * present).sum() / present.sum().clamp(min=1.0))
+        else:
+            log_ratio = (dist.log_prob(steps.select(*self.action_keys)).reshape(-1)
+                         - steps["sample_log_prob"].reshape(-1))
+            kl = float((log_ratio.exp() - 1.0 - log_ratio).mean())
+        out = {"kl": kl}
         for (group, _), d in dist.dists.items():
             agents = d.present.sum().clamp(min=1.0)
             out[f"entropy_{group}"] = float(head_entropy(d, 16).sum() / agents)

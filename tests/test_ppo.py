@@ -206,3 +206,33 @@ def test_old_checkpoints_without_new_model_fields_still_load(tmp_path):
     legacy = dict(old, actor={prefix + k: v for k, v in two.state_dict().items()})
     assert actor_from_checkpoint(legacy).tl_head[-1].out_features == 2, "read from the head's weights"
     CheckpointPolicy(legacy)  # evaluates
+
+
+def test_agent_ratio_recomputes_the_collecting_per_agent_log_probs(tmp_path, batch):
+    """``ratio = "agent"`` needs each agent's log-probability under the collecting policy; the collector
+    stored only their sum. Recomputed before the update, they must add up to it exactly, and at the
+    collecting policy the loss is the mean normalised advantage over present agents, KL 0, nothing clipped."""
+    trainer = _trainer(tmp_path, ratio="agent", kl_target=0.0)
+    steps = trainer.recovery_batch(batch.clone()).actor
+    old = trainer.old_agent_log_probs(steps)
+    present = steps["cav", "observation"][..., -1] > 0.5
+    assert old.shape == present.shape and bool((old[~present] == 0).all())
+    assert torch.allclose(old.sum(-1), steps["sample_log_prob"].reshape(-1), atol=1e-4)
+    out = trainer.agent_ratio_loss(steps, old)
+    adv = steps["advantage"].reshape(-1)
+    adv = (adv - adv.mean()) / adv.std()
+    weight = present.sum(-1).to(adv.dtype)
+    assert float(out["loss_objective"]) == pytest.approx(float(-(adv * weight).sum() / weight.sum()), abs=1e-5)
+    assert float(out["kl"]) == pytest.approx(0.0, abs=1e-6) and float(out["clip_fraction"]) == 0.0
+
+
+def test_agent_ratio_update_moves_the_policy_within_its_per_agent_kl(tmp_path, batch):
+    trainer = _trainer(tmp_path, ratio="agent", kl_target=0.0)
+    before = [p.detach().clone() for p in trainer.actor.parameters()]
+    stats = trainer.update(batch.clone())
+    n_ctrl = int(batch["next", "cav", "info", "under_control"][:, 0].sum())
+    assert stats["actor_updates"] == trainer.cfg.epochs * -(-n_ctrl // trainer.cfg.minibatch)
+    assert any(not torch.equal(a, b) for a, b in zip(before, trainer.actor.parameters()))
+    assert 0 < stats["kl"] < 1 and math.isfinite(stats["clip_fraction"])
+    stopped = _trainer(tmp_path, ratio="agent", kl_target=1e-9, minibatch=16, epochs=3).update(batch.clone())
+    assert stopped["actor_updates"] == 1 and stopped["kl_stop_epoch"] == 1
