@@ -117,7 +117,7 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
     if render is not None and (workers > 1 or ray is not None):
         raise ValueError("--render writes the first episode from this process: use it without --workers/--ray")
     base = {"source": source, "expert": algo == "expert", "noise": noise, "device": device,
-            "checkpoint": str(checkpoint) if checkpoint else None, "one_thread": workers > 1 or ray is not None}
+            "checkpoint": str(checkpoint) if checkpoint else None}
     tasks = [{**base, "scenario": sid, "seeds": chunk, "render": render if i == 0 and j == 0 else None}
              for i, sid in enumerate(scenarios) for j, chunk in enumerate(_chunks(seeds, workers, ray))]
     out: dict[int, list[dict]] = {}
@@ -138,8 +138,18 @@ def _chunks(seeds: list[int], workers: int, ray: str | None) -> list[list[int]]:
 
 def evaluate_task(task: dict[str, Any]) -> list[dict]:
     """One scenario's episodes for a block of seeds (runs in any process; see :func:`evaluate`)."""
-    if task["one_thread"]:  # a worker process beside others: one torch thread each
-        torch.set_num_threads(1)
+    # one torch thread while it runs (restored after): the policy's batches are one step of a few
+    # agents, and a second thread only spins against SUMO and any process beside this one (measured:
+    # a figure-eight checkpoint's episodes ran ~10x slower beside a pz-train on 2 cores)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _episodes(task)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _episodes(task: dict[str, Any]) -> list[dict]:
     source, expert, sid = task["source"], task["expert"], task["scenario"]
     policy = CheckpointPolicy(source, task["device"]) if source is not None else None
     render = task["render"]
