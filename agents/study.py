@@ -697,7 +697,9 @@ class Study:
                     queue.append(t)
             else:
                 queue.append(self.train_task(run))
-        queue = deque(sorted(queue, key=lambda t: (t.kind != "train", -t.estimate_s)))
+        # cheapest first: a study that spans several sessions finishes whole runs (trained and scored)
+        # early, and each lands in --out as it finishes
+        queue = deque(sorted(queue, key=lambda t: (t.kind != "train", t.estimate_s)))
         queue.extend(self.reference_tasks())
         invocation["skipped"] = list(self.skipped)
         total = len(queue)
