@@ -466,7 +466,9 @@ class Study:
         return self.eval_dir / variant / f"{system}.jsonl"
 
     def eval_done(self, system: str, variant: str, checkpoint: Path | None = None) -> bool:
-        """Complete: every planned seed once, this variant only, newer than the checkpoint it scores."""
+        """Complete: every planned seed once, this variant only, and (with ``checkpoint``) the checkpoint
+        exists. A retrained run deletes its evaluation files first (:meth:`train_task`), so a file never
+        scores an older checkpoint; file times are not compared, as a fresh clone sets them all anew."""
         path = self.eval_file(system, variant)
         if not path.is_file():
             return False
@@ -478,7 +480,7 @@ class Study:
             return False
         if any(r.get("scenario") != variant for r in records):
             return False
-        return checkpoint is None or (checkpoint.is_file() and path.stat().st_mtime >= checkpoint.stat().st_mtime)
+        return checkpoint is None or checkpoint.is_file()
 
     # ---- tasks
     def train_task(self, run: TrainRun) -> Task:
@@ -495,9 +497,11 @@ class Study:
         est = (p.cost.train_startup_s + frames / p.cost.frames_per_s(run.variant, fam)
                + own_eval * p.cost.episode(run.variant, fam))
 
-        def prepare() -> None:  # a run killed half-way is started again from scratch
+        def prepare() -> None:  # a run killed half-way is started again from scratch, unscored
             if self.run_dir(run).exists():
                 shutil.rmtree(self.run_dir(run))
+            for variant in self.eval_targets(run):
+                self.eval_file(run.system, variant).unlink(missing_ok=True)
 
         def finish() -> None:
             if not self.checkpoint(run).is_file():

@@ -6,6 +6,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +143,12 @@ def test_tiny_study_end_to_end_then_resume_repeats_nothing(tmp_path, capsys):
     assert log.count("[skip] train") == 2 and "[start]" not in log
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     assert len(json.loads((out / "cost.json").read_text())["invocations"]) == 2
+    # a fresh clone gives files new times in any order: checkpoints newer than their scores re-run nothing
+    later = time.time() + 100
+    for ckpt in out.glob("runs/*/checkpoints/final.pt"):
+        os.utime(ckpt, (later, later))
+    code, log, err = _main(capsys, "--plan", str(plan), "--out", str(out), "--resume")
+    assert code == 0 and "[start]" not in log, log + err
 
     # a different plan does not resume this folder
     _plan(tmp_path, TINY.replace("frames = 200", "frames = 400"))
@@ -170,3 +178,15 @@ def test_a_failed_run_is_reported_and_the_study_goes_on(tmp_path, capsys, monkey
     assert not list((tmp_path / "out" / "eval").glob("*/*.jsonl"))
     assert (tmp_path / "out" / "claims.md").is_file()
     assert (tmp_path / "out" / "tables" / "table04_rq1_overall.md").is_file()
+
+
+def test_a_run_trained_again_drops_its_old_scores(tmp_path):
+    """Scores are matched to runs by name, not file times: retraining a run first deletes its scores."""
+    st = study.Study(study.load_plan(_plan(tmp_path)), tmp_path / "out")
+    run, other = st.train_runs()[:2]
+    files = [st.eval_file(r.system, v) for r in (run, other) for v in st.eval_targets(r)]
+    for f in files:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text("{}\n")
+    st.train_task(run).prepare()
+    assert [f.exists() for f in files] == [False, False, True, True]
