@@ -29,9 +29,9 @@ advantages say otherwise:
   (``ratio = "agent"``, MAPPO-style: each present agent's ratio is clipped on its own, the surrogate,
   clip fraction and KL are means over present agents; the per-agent log-probabilities of the
   collecting policy are recomputed before the update, exactly: they sum to the stored joint one).
-  The per-agent form was tried on the figure eight for issue 10 (``docs/learning/README.md``): at the
-  same KL target it moved the policy no further per batch (per-agent KL 0.0002-0.0055 per batch at lr_max) and
-  did not beat no recovery on validation seeds, so the joint ratio stays the default.
+  The per-agent form was tried on the figure eight for issue 10 (``docs/learning/probes_2026-12-16``):
+  it moved the policy no further (per-agent KL 0.0002-0.0055 per batch at ``lr_max``, never the
+  target) and did not beat no recovery on validation seeds, so the joint ratio stays the default.
 * **Separate actor and critic** (their networks share no parameters): one Adam with a group each
   (actor ``lr``, ``critic_lr`` 1e-3, eps 1e-5), gradients clipped per network at ``max_grad_norm``
   15 / ``critic_max_grad_norm`` 10, so that only outliers are clipped (pre-clip norms are logged;
