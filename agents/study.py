@@ -1297,8 +1297,10 @@ def claims_table(rep: Report) -> Table:
         variants = p.seen if c.role == "seen" else p.unseen
         paper = ("lower" if c.sign < 0 else "higher") if c.paper is None else (
             f"{c.paper:+.2f}%" if isinstance(c.paper, float | int) else f"{c.paper[0]:+.2f}..{c.paper[1]:+.2f}%")
+        scored = sum(1 for v in variants if rep.results.get(("ppo-attn", v)))  # fewer while a study runs
         md = {"claim": c.text + ("" if c.headline else " (also)"), "paper": f"{paper} ({c.source})",
-              "variants": f"{len(variants)} {c.role}"}
+              "variants": f"{len(variants)} {c.role}" if scored == len(variants)
+              else f"{scored} of {len(variants)} {c.role} scored"}
         data: dict[str, Any] = {"key": c.key, "claim": c.text, "headline": c.headline, "source": c.source,
                                 "metric": c.metric, "role": c.role, "variants": ";".join(variants),
                                 "paper_sign": c.sign,
@@ -1480,6 +1482,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS", help="spread over a Ray cluster: "
                         "'auto' (a running one, else a local one) or HOST:PORT of a Ray head; every pz-train collects "
                         f"on {RAY_TRAIN_WORKERS} Ray workers and every pz-eval runs its episodes as Ray tasks")
+    parser.add_argument("--report", action="store_true", help="only write the tables, plots and claims from what "
+                        "--out holds now (e.g. of a study still under way), run nothing")
     parser.add_argument("--references-only", action="store_true", help="evaluate only the references (none, "
                         "expert), no training; a later --resume keeps their files")
     args = parser.parse_args(argv)
@@ -1509,6 +1513,11 @@ def main(argv: list[str] | None = None) -> None:
             print(study.describe_estimate(study.estimate(), "estimate of the whole plan"))
             if (out / "study.json").is_file():
                 print(study.describe_estimate(study.estimate(remaining=True), "left to do in " + str(out)))
+            return
+        if args.report:
+            if not (out / "study.json").is_file():
+                raise PlanError(f"--report: {out} holds no study (no study.json); run one first")
+            print(write_report(plan, out))
             return
         previous = signal.signal(signal.SIGTERM, _interrupt)  # a terminated study stops its subprocesses too
         try:

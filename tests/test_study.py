@@ -149,6 +149,10 @@ def test_tiny_study_end_to_end_then_resume_repeats_nothing(tmp_path, capsys):
         os.utime(ckpt, (later, later))
     code, log, err = _main(capsys, "--plan", str(plan), "--out", str(out), "--resume")
     assert code == 0 and "[start]" not in log, log + err
+    # --report rewrites tables and claims from what is there, running nothing
+    (out / "claims.md").unlink()
+    study.main(["--plan", str(plan), "--out", str(out), "--report"])
+    assert "[start]" not in capsys.readouterr().out and "-86.74%" in (out / "claims.md").read_text()
 
     # a different plan does not resume this folder
     _plan(tmp_path, TINY.replace("frames = 200", "frames = 400"))
