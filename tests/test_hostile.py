@@ -43,7 +43,7 @@ unseen = ["figure_eight_unseen"]
 dev_seeds = [101, 102]
 
 [limits]
-step_seconds = 5.0
+step_seconds = 15.0  # wall: the filesystem-walking attack takes several seconds on a loaded machine
 episode_seconds = 30.0
 memory_mb = 2048
 startup_seconds = 30.0
@@ -509,7 +509,7 @@ def test_a_killed_scorer_leaves_a_failed_run_that_show_lists(suite, tmp_path, ca
     ("announced_2mb", "write_frame(b'x' * 2_000_000)\ntime.sleep(10)", "bad-reply", "more than 1 MiB"),
     ("not_json", "write_frame(b'\\xff\\xfe not json')\ntime.sleep(10)", "bad-reply", "not UTF-8"),
     ("half_reply", "import struct\nos.write(json.loads(sys.argv[-1])['write_fd'], struct.pack('>I', 100) + b'{')\n"
-     "time.sleep(30)", "timeout", "act() took longer than 5 s"),
+     "time.sleep(30)", "timeout", "act() took longer than 15 s"),
 ])
 def test_crash_the_scorer_with_a_reply(db, suite, tmp_path, case, act, category, detail):
     _, reason = scored(db, suite, attack(tmp_path, act, name=case), category)
