@@ -120,6 +120,9 @@ class TrainConfig:
     init_follow: float = 0.8  # initial probability of FOLLOW (light action 0) in every state
     act_only_on_faults: bool = True  # the env's gate: actions apply only inside recovery windows
     recovery_steps_only: bool = True  # the actor trains on the steps under recovery control only
+    # reward per crash in training episodes (>= 0; None: the family's reward.crash_weight, e.g. 100 on the
+    # figure eight). Evaluation always scores with the family's reward and counts crashes itself.
+    crash_weight: float | None = None
     # training episodes: "windows" hands over when the first recovery window opens and ends 20 s after
     # one closes (env ``episode`` overrides: most collected steps are recovery steps); "full" = whole
     # episodes. Evaluation always runs whole episodes.
@@ -174,6 +177,8 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
     for name in ("kl_target", "entropy_cav", "entropy_tl", "value_clip", "max_grad_norm", "critic_max_grad_norm"):
         if getattr(cfg, name) < 0:
             raise ConfigError(f"{name} must be >= 0, got {getattr(cfg, name)}")
+    if cfg.crash_weight is not None and cfg.crash_weight < 0:
+        raise ConfigError(f"crash_weight must be >= 0 (a cost) or left out for the family's, got {cfg.crash_weight}")
     if not 0 < cfg.value_norm_decay <= 1 or cfg.init_spread <= 0 or not 0 < cfg.init_follow < 1:
         raise ConfigError("value_norm_decay must be in (0, 1], init_spread > 0 and init_follow in (0, 1)")
     return cfg

@@ -116,9 +116,11 @@ class RecoveryPPOLoss(ClipPPOLoss):
 def training_overrides(cfg: TrainConfig) -> dict:
     """Env overrides of training episodes: the gate, no emission totals (no metric needs them), and
     with ``episodes = "windows"`` episodes that start when the first window opens and end 20 s after
-    a window closes."""
+    a window closes; ``crash_weight`` (if set) replaces the family's crash weight of the reward."""
     out = {"control": {"actions": "on_faults" if cfg.act_only_on_faults else "always"},
            "sumo": {"emissions": False}}
+    if cfg.crash_weight is not None:
+        out["reward"] = {"crash_weight": cfg.crash_weight}
     if cfg.episodes == "windows":
         out["episode"] = {"start": "at_window", "end": "after_recovery", "margin": 20.0}
     return out

@@ -218,3 +218,21 @@ def test_several_worker_processes(tmp_path, tiny_config):
     trainer = Trainer(cfg, "figure_eight_1", seed=0, out=tmp_path, workers=2, quiet=True)
     trainer.run()
     assert trainer.frames >= 600 and len((tmp_path / "log.csv").read_text().splitlines()) == 2
+
+
+def test_training_crash_weight_changes_the_training_reward_only(tmp_path, tiny_config):
+    """``crash_weight`` in a train config replaces the family's crash weight in training episodes; the
+    default keeps it; the evaluation protocol never sees it; a negative one is a clear error."""
+    import mixedautonomy_env as ma
+    from agents.train import training_overrides
+    from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides
+
+    family = ma.load_scenario("figure_eight_1").reward.crash_weight
+    assert "reward" not in training_overrides(load_train_config("ppo", tiny_config))
+    cfg = load_train_config("ppo", tiny_config, {"crash_weight": 1.0})
+    env = ma.parallel_env("figure_eight_1", **training_overrides(cfg))
+    assert env.config.reward.crash_weight == 1.0 != family
+    env.close()
+    assert "reward" not in evaluation_overrides("figure_eight_1", PAPER_NOISE)
+    with pytest.raises(ConfigError, match="crash_weight must be >= 0"):
+        load_train_config("ppo", tiny_config, {"crash_weight": -1.0})
