@@ -1,0 +1,61 @@
+"""What residual a policy commands while recovery windows are open (issue 10 probes).
+
+Runs whole episodes under the evaluation protocol (default faults, the paper's sensor noise, the
+act-only-on-faults gate) and prints the distribution of the CAV acceleration residuals (m/s^2) the
+policy returns on the steps it is asked (open windows only). Use validation seeds (90000+), never
+evaluation seeds, when this informs a choice::
+
+    python benchmarks/action_stats.py runs/f8/checkpoints/final.pt --scenario figure_eight_1 --episodes 5
+    python benchmarks/action_stats.py expert --scenario figure_eight_1 --episodes 5
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+import mixedautonomy_env as ma
+from agents.evaluate import CheckpointPolicy, episode_policy, load_policy_source
+from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides
+
+
+def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
+    """Every CAV residual (m/s^2) ``policy`` ("expert", a checkpoint or a .pt2) commands in open windows."""
+    env = ma.parallel_env(scenario, **evaluation_overrides(scenario, PAPER_NOISE, "on_faults"))
+    expert = policy == "expert"
+    act = episode_policy(env, None if expert else CheckpointPolicy(load_policy_source(policy)), expert)
+    values: list[float] = []
+    try:
+        for seed in seeds:
+            obs, infos = env.reset(seed=seed)
+            while env.agents:
+                actions = act(obs) if next(iter(infos.values()))["fault_active"] else {}
+                values.extend(float(x) for k, v in actions.items() if k.startswith("cav")
+                              for x in np.asarray(v, dtype=float).ravel())
+                obs, _, _, _, infos = env.step(actions)
+    finally:
+        env.close()
+    return np.array(values)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("policy", help="'expert', a pz-train checkpoint (.pt) or a pz-export program (.pt2)")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--seed", type=int, default=90_000, help="first seed (default: the validation seeds)")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    v = residuals(args.policy, args.scenario, range(args.seed, args.seed + args.episodes))
+    if v.size == 0:
+        print("no CAV actions: no window opened on these seeds")
+        return
+    q10, q50, q90 = np.quantile(v, [0.1, 0.5, 0.9])
+    print(f"{args.policy} on {args.scenario}: {v.size} CAV actions, mean {v.mean():+.3f} m/s^2, sd {v.std():.3f}, "
+          f"q10/q50/q90 {q10:+.3f}/{q50:+.3f}/{q90:+.3f}, share above +0.1: {(v > 0.1).mean():.2f}")
+
+
+if __name__ == "__main__":
+    main()
