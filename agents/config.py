@@ -45,6 +45,12 @@ advantages say otherwise:
 * **Which steps**: GAE runs over whole trajectories; the critic is fit on every step (controlled or
   not: it bootstraps through both), the actor only on the steps whose actions were applied (under
   recovery control, ``recovery_steps_only``).
+* **Training crash weight** (``crash_weight``, default: the family's): the crash weight of the
+  training reward only; evaluation scores with the family's reward and counts crashes itself. On the
+  figure eight a crash is -100, ~500 times the nominal step reward, and swamps the critic's targets;
+  ``crash_weight = 1`` with a 5-s horizon gave the critic an explained variance of 0.8-0.9 instead of ~0,
+  but the policy gained only +0.04 km/h at 60 000 frames and not more at 187 500
+  (``docs/learning/probes_2026-12-16``, section 4), so the default stays the family's.
 * **Discounts in seconds** (``horizon_s`` per family): gamma = 1 - step / H and the GAE horizon is
   half of it, gamma x lambda = 1 - 2 step / H, so every family looks the same time ahead whatever its
   step length. ``gamma`` / ``lmbda`` in a TOML override the derived values.
