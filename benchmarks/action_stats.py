@@ -18,7 +18,7 @@ import torch
 
 import mixedautonomy_env as ma
 from agents.evaluate import CheckpointPolicy, episode_policy, load_policy_source
-from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides
+from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides, run_episode
 
 
 def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
@@ -27,14 +27,16 @@ def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
     expert = policy == "expert"
     act = episode_policy(env, None if expert else CheckpointPolicy(load_policy_source(policy)), expert)
     values: list[float] = []
+
+    def recording(obs: dict) -> dict:  # the protocol asks only while a window is open
+        actions = act(obs)
+        values.extend(float(x) for k, v in actions.items() if k.startswith("cav")
+                      for x in np.asarray(v, dtype=float).ravel())
+        return actions
+
     try:
         for seed in seeds:
-            obs, infos = env.reset(seed=seed)
-            while env.agents:
-                actions = act(obs) if next(iter(infos.values()))["fault_active"] else {}
-                values.extend(float(x) for k, v in actions.items() if k.startswith("cav")
-                              for x in np.asarray(v, dtype=float).ravel())
-                obs, _, _, _, infos = env.step(actions)
+            run_episode(env, recording, seed)
     finally:
         env.close()
     return np.array(values)
