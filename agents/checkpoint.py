@@ -78,6 +78,12 @@ def actor_from_checkpoint(state: dict[str, Any]) -> RecoveryActor:
     return net.eval()
 
 
+def checkpoint_hold(state: dict[str, Any]) -> int:
+    """The decision interval (env steps per decision) a checkpoint's policy was trained with; 1 for
+    checkpoints older than the ``hold`` setting."""
+    return int((state.get("train") or {}).get("hold", 1))
+
+
 def model_config(saved: dict[str, Any], weights: dict[str, torch.Tensor] | None = None) -> ModelConfig:
     """The :class:`ModelConfig` of a checkpoint: fields it lacks (older checkpoints) take their
     defaults - ``light_actions`` read from the light head's weights when there are any - and fields

@@ -51,6 +51,13 @@ advantages say otherwise:
   ``crash_weight = 1`` with a 5-s horizon gave the critic an explained variance of 0.8-0.9 instead of ~0,
   but the policy gained only +0.04 km/h at 60 000 frames and not more at 187 500
   (``docs/learning/probes_2026-12-16``, section 4), so the default stays the family's.
+* **Decision interval** (``hold``, default 1): the policy acts once per ``hold`` env steps and its
+  actions are held in between (:class:`mixedautonomy_env.wrappers.ActionHold`; a decision ends
+  early when a recovery window opens or closes, so each window starts with a fresh decision). Frames
+  are then decisions and gamma / lambda follow the decision's length (``hold`` x the step).
+  Evaluation holds the same way: ``pz-eval`` and the learning curves read ``hold`` from the
+  checkpoint or the ``.pt2`` program's metadata. The leaderboard asks a policy every step: its
+  references keep ``hold = 1`` and it refuses a submitted program exported with ``hold`` > 1.
 * **Discounts in seconds** (``horizon_s`` per family): gamma = 1 - step / H and the GAE horizon is
   half of it, gamma x lambda = 1 - 2 step / H, so every family looks the same time ahead whatever its
   step length. ``gamma`` / ``lmbda`` in a TOML override the derived values.
@@ -133,6 +140,11 @@ class TrainConfig:
     # one closes (env ``episode`` overrides: most collected steps are recovery steps); "full" = whole
     # episodes. Evaluation always runs whole episodes.
     episodes: Literal["windows", "full"] = "windows"
+    # env steps each decision is held for (the decision interval, in env steps; mixedautonomy_env's
+    # ActionHold): the policy acts once per `hold` steps, a decision ending early when a recovery window
+    # opens or closes. Frames are decisions; gamma and lambda follow the decision's length. Evaluation
+    # holds the same way (pz-eval and the learning curves read it from the checkpoint or the .pt2).
+    hold: int = 1
     # training episodes cycle through this many seeds (from 100000 + 1000 x run seed, disjoint from every
     # evaluation seed) so each seed's fault-free twin is computed once; 0 = a fresh seed every episode
     seed_pool: int = 64
@@ -173,7 +185,7 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
     data["algo"] = algo
     data.setdefault("model", {})["attention"] = algo == "ppo-attn"
     cfg = build_config(TrainConfig, data)
-    for name in ("frames", "frames_per_batch", "epochs", "minibatch", "checkpoint_every", "curve_episodes"):
+    for name in ("frames", "frames_per_batch", "epochs", "minibatch", "checkpoint_every", "curve_episodes", "hold"):
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(cfg, name)}")
     if cfg.gamma is not None and not 0 < cfg.gamma <= 1 or cfg.lmbda is not None and not 0 <= cfg.lmbda <= 1:

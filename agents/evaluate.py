@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 import mixedautonomy_env as ma
-from agents.checkpoint import CheckpointError, actor_from_checkpoint, load_checkpoint
+from agents.checkpoint import CheckpointError, actor_from_checkpoint, checkpoint_hold, load_checkpoint
 from agents.export import META
 from agents.policy import ExportablePolicy, actions_from_tensors, observations_to_tensors
 from mixedautonomy_env.config import ConfigError
@@ -46,15 +46,18 @@ class CheckpointPolicy:
     """A trained actor as a PettingZoo policy: observation dict -> action dict, deterministic.
 
     ``source`` is a :func:`load_policy_source` result: a checkpoint's state, or an exported ``.pt2``
-    program (its bytes), which gives the same actions."""
+    program (its bytes), which gives the same actions. ``hold`` is the decision interval it was
+    trained with (env steps; the protocol's ``run_episode(..., hold=...)``)."""
 
     def __init__(self, source: dict, device: str = "cpu") -> None:
         self.device = torch.device(device)
         if source.get("kind") == "pt2":
             self.module = torch.export.load(io.BytesIO(source["program"])).module().to(self.device)
+            self.hold = int(source.get("hold", 1))
         else:  # a load_policy_source() result, or a checkpoint's state itself
             state = source["state"] if source.get("kind") == "checkpoint" else source
             self.module = ExportablePolicy(actor_from_checkpoint(state), *state["action_bounds"]).to(self.device)
+            self.hold = checkpoint_hold(state)
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, np.ndarray], n_cav: int, n_tl: int) -> dict:
@@ -80,7 +83,7 @@ def load_policy_source(path: str | Path, algo: str | None = None) -> dict[str, A
         if algo is not None and meta["algo"] != algo:
             raise CheckpointError(f"{path} holds a {meta['algo']} policy, not {algo}")
         return {"kind": "pt2", "algo": meta["algo"], "family": meta["family"], "scenario": meta["scenario"],
-                "program": path.read_bytes()}
+                "hold": int(meta.get("hold", 1)), "program": path.read_bytes()}
     state = load_checkpoint(path, algo=algo)
     return {"kind": "checkpoint", "algo": state["algo"], "family": state["family"], "scenario": state["scenario"],
             "state": state}
@@ -161,7 +164,7 @@ def _episodes(task: dict[str, Any]) -> list[dict]:
         act = episode_policy(env, policy, expert)
         for i, seed in enumerate(task["seeds"]):
             frames = [] if render is not None and i == 0 else None
-            metrics = run_episode(env, act, int(seed), frames)
+            metrics = run_episode(env, act, int(seed), frames, hold=policy.hold if policy is not None else 1)
             if frames:
                 save_gif(frames, render, env.metadata["render_fps"])
             records.append({"scenario": sid, "seed": int(seed), "algo": name, "checkpoint": task["checkpoint"],

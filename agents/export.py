@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 from torch.export import Dim
 
-from agents.checkpoint import CheckpointError, actor_from_checkpoint, load_checkpoint
+from agents.checkpoint import CheckpointError, actor_from_checkpoint, checkpoint_hold, load_checkpoint
 from agents.models import FEATURES
 from agents.policy import ExportablePolicy
 from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
@@ -43,7 +43,8 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     program = torch.export.export(module, example, dynamic_shapes=shapes)
     meta = {"algo": state["algo"], "family": state["family"], "scenario": state["scenario"],
             "action_bounds": state["action_bounds"], "cav_features": list(CAV_FEATURES),
-            "light_features": list(LIGHT_FEATURES), "min_agents": 2, "format": 1}
+            "light_features": list(LIGHT_FEATURES), "min_agents": 2, "format": 1,
+            "hold": checkpoint_hold(state)}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.export.save(program, out, extra_files={META: json.dumps(meta)})

@@ -20,7 +20,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import PettingZooWrapper, RewardSum, TransformedEnv
 
 import mixedautonomy_env as ma
-from mixedautonomy_env.wrappers import NumericInfoWrapper
+from mixedautonomy_env.wrappers import ActionHold, NumericInfoWrapper
 
 
 class FastPettingZooWrapper(PettingZooWrapper):
@@ -80,8 +80,9 @@ class SeedCycle(BaseParallelWrapper):
 
 
 def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True,
-             seeds: tuple[int, ...] = ()) -> TransformedEnv:
-    """A scenario as a TorchRL env (numeric infos, episode returns per group).
+             seeds: tuple[int, ...] = (), hold: int = 1) -> TransformedEnv:
+    """A scenario as a TorchRL env (numeric infos, episode returns per group); with ``hold`` > 1 one
+    TorchRL step is one decision held for up to ``hold`` env steps (:class:`ActionHold`).
 
     It also switches on tensordict's composite log-probability aggregation in the calling process:
     the controller's log-probability is one sum over all agents, and TorchRL's collector workers
@@ -90,7 +91,8 @@ def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True,
     set_composite_lp_aggregate(True).set()
     wrapper = FastPettingZooWrapper if fast else PettingZooWrapper
     env = ma.parallel_env(scenario, **overrides)
-    base = wrapper(env=NumericInfoWrapper(SeedCycle(env, seeds) if seeds else env), return_state=False)
+    env = SeedCycle(env, seeds) if seeds else env
+    base = wrapper(env=NumericInfoWrapper(ActionHold(env, hold) if hold > 1 else env), return_state=False)
     keys = [(g, "reward") for g in base.group_map]
     return TransformedEnv(base, RewardSum(in_keys=keys, out_keys=[(g, "episode_reward") for g, _ in keys]))
 

@@ -138,7 +138,7 @@ class Trainer:
         self.scenario = ma.load_scenario(scenario)
         self.overrides = training_overrides(cfg)
         self.seeds = tuple(range(100_000 + 1000 * seed, 100_000 + 1000 * seed + cfg.seed_pool))
-        probe = make_env(scenario, self.overrides)
+        probe = make_env(scenario, self.overrides, hold=cfg.hold)
         self.groups = tuple(probe.group_map)
         probe.close()
         # symmetric bounds (the env clips to [-max_decel, max_accel]), so that location 0 is residual 0
@@ -147,7 +147,7 @@ class Trainer:
         torch.manual_seed(seed)
         np.random.seed(seed)
         lights = 3 if self.scenario.control.light_action == "programme" else 2
-        gamma, lmbda = discounts(cfg, self.scenario.family, self.scenario.step_length)
+        gamma, lmbda = discounts(cfg, self.scenario.family, self.scenario.step_length * cfg.hold)
         self.cfg = cfg = dataclasses.replace(cfg, gamma=gamma, lmbda=lmbda,
                                              model=dataclasses.replace(cfg.model, light_actions=lights))
         self.actor, self.critic = build_modules(cfg.model, self.groups, self.bounds, init_spread=cfg.init_spread,
@@ -171,7 +171,7 @@ class Trainer:
 
     def collector(self) -> Collector:
         """The batch collector of this run (local processes, or Ray actors with ``ray``), seeded."""
-        make = functools.partial(make_env, self.scenario.id, self.overrides, seeds=self.seeds)
+        make = functools.partial(make_env, self.scenario.id, self.overrides, seeds=self.seeds, hold=self.cfg.hold)
         per_batch = min(self.cfg.frames_per_batch, self.cfg.frames)
         total = -(-self.cfg.frames // per_batch) * per_batch  # whole batches, at least `frames`
         kwargs = dict(frames_per_batch=per_batch, total_frames=total, policy_device=self.device,

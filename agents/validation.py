@@ -54,8 +54,8 @@ class Validation:
         from agents.evaluate import CheckpointPolicy, episode_policy
 
         env = self._open()
-        policy = episode_policy(env, CheckpointPolicy(state), expert=False)
-        return self._means(policy)
+        actor = CheckpointPolicy(state)
+        return self._means(episode_policy(env, actor, expert=False), actor.hold)
 
     def _open(self) -> ma.MixedAutonomyEnv:
         if self._env is None:
@@ -67,8 +67,8 @@ class Validation:
             (self.out / "validation.json").write_text(json.dumps(refs, indent=2))
         return self._env
 
-    def _means(self, policy) -> dict[str, float]:
-        records = [run_episode(self._env, policy, seed) for seed in self.seeds]
+    def _means(self, policy, hold: int = 1) -> dict[str, float]:
+        records = [run_episode(self._env, policy, seed, hold=hold) for seed in self.seeds]
         return {"val_return": float(np.mean([r["episode_return"] for r in records])),
                 f"val_{self.metric}": float(np.mean([r[self.metric] for r in records]))}
 

@@ -22,10 +22,12 @@ from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides, run_ep
 
 
 def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
-    """Every CAV residual (m/s^2) ``policy`` ("expert", a checkpoint or a .pt2) commands in open windows."""
+    """Every CAV residual (m/s^2) ``policy`` ("expert", a checkpoint or a .pt2) commands in open windows
+    (one per decision: a policy trained with ``hold`` acts once per ``hold`` steps)."""
     env = ma.parallel_env(scenario, **evaluation_overrides(scenario, PAPER_NOISE, "on_faults"))
     expert = policy == "expert"
-    act = episode_policy(env, None if expert else CheckpointPolicy(load_policy_source(policy)), expert)
+    learned = None if expert else CheckpointPolicy(load_policy_source(policy))
+    act = episode_policy(env, learned, expert)
     values: list[float] = []
 
     def recording(obs: dict) -> dict:  # the protocol asks only while a window is open
@@ -36,7 +38,7 @@ def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
 
     try:
         for seed in seeds:
-            run_episode(env, recording, seed)
+            run_episode(env, recording, seed, hold=learned.hold if learned is not None else 1)
     finally:
         env.close()
     return np.array(values)

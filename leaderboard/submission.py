@@ -11,17 +11,21 @@
                                            #   [policy] figure_eight = "f8.pt2", grid = "grid.pt2", ...
     # entry_point = "my_policy:make_policy"  # instead of policy: Python, run in the sandbox
 
-Everything is checked before scoring starts; :class:`SubmissionError` lists every problem found.
+Everything is checked before scoring starts; :class:`SubmissionError` lists every problem found. The
+leaderboard asks a policy for actions every env step, so a program exported from a ``pz-train`` run
+with ``hold`` > 1 (one decision per ``hold`` steps) is refused rather than scored the wrong way.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
 import stat
 import tomllib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,7 +131,26 @@ def _policies(folder: Path, value) -> tuple[dict[str, str], list[str]]:
             problems.append(f"policy table: unknown family {family!r}; families: {', '.join(FAMILIES)}")
         elif not isinstance(name, str) or not (folder / name).is_file():
             problems.append(f"policy file {name!r} (family {family}) is missing")
+        elif (hold := program_hold(folder / name)) != 1:
+            problems.append(f"policy file {name!r} (family {family}) was trained with hold = {hold} (one decision per "
+                            f"{hold} env steps), but the leaderboard asks a policy every step: submit a policy trained "
+                            "with hold = 1")
     return {f: n for f, n in mapping.items() if f in FAMILIES}, problems
+
+
+def program_hold(path: Path) -> int:
+    """The ``hold`` (env steps per decision) in a ``pz-export`` program's ``meta.json``; 1 when the file
+    has none or is not a readable archive (loading it in the sandbox then reports what is wrong). Reads
+    the archive's directory and at most 64 KiB of the one entry, never the program."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            info = next((i for i in archive.infolist() if i.filename.endswith("/extra/meta.json")), None)
+            if info is None or info.file_size > 65536:
+                return 1
+            hold = json.loads(archive.read(info).decode()).get("hold", 1)
+    except (OSError, zipfile.BadZipFile, ValueError, AttributeError, RuntimeError, NotImplementedError):
+        return 1
+    return hold if isinstance(hold, int) and not isinstance(hold, bool) else 1
 
 
 def _entry_problems(folder: Path, entry: object) -> list[str]:

@@ -13,6 +13,7 @@ from typing import Any
 
 import mixedautonomy_env as ma
 from mixedautonomy_env.config import config_to_dict
+from mixedautonomy_env.wrappers import ActionHold
 
 PAPER_NOISE = 0.01  # m/s^2, the paper's evaluation sensor noise
 
@@ -29,15 +30,18 @@ def evaluation_overrides(scenario: str, noise: float = PAPER_NOISE, actions: str
 
 
 def run_episode(env: ma.MixedAutonomyEnv, policy: Policy | None, seed: int,
-                frames: list | None = None) -> dict[str, Any]:
+                frames: list | None = None, hold: int = 1) -> dict[str, Any]:
     """One episode from ``reset(seed)``; returns its metrics (the env's episode summary). The policy is
-    asked only while a recovery window is open (the gate would ignore its actions otherwise).
+    asked only while a recovery window is open (the gate would ignore its actions otherwise), and
+    with ``hold`` > 1 once per ``hold`` env steps, its actions held in between
+    (:class:`~mixedautonomy_env.wrappers.ActionHold`: a policy trained with that decision interval).
     ``frames`` collects rgb frames (``render_mode="rgb_array"``), about 150 per episode."""
-    obs, infos = env.reset(seed=seed)
-    every, step = max(1, env.config.horizon // 150), 0
+    stepper = ActionHold(env, hold) if hold != 1 else env
+    obs, infos = stepper.reset(seed=seed)
+    every, step = max(1, env.config.horizon // (150 * hold)), 0
     while env.agents:
         active = policy is not None and next(iter(infos.values()))["fault_active"]
-        obs, _, _, _, infos = env.step(policy(obs) if active else {})
+        obs, _, _, _, infos = stepper.step(policy(obs) if active else {})
         if frames is not None and step % every == 0:
             frames.append(env.render())  # a red border marks open fault windows
         step += 1

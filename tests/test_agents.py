@@ -236,3 +236,23 @@ def test_training_crash_weight_changes_the_training_reward_only(tmp_path, tiny_c
     assert "reward" not in evaluation_overrides("figure_eight_1", PAPER_NOISE)
     with pytest.raises(ConfigError, match="crash_weight must be >= 0"):
         load_train_config("ppo", tiny_config, {"crash_weight": -1.0})
+
+
+def test_a_held_policy_trains_evaluates_and_exports_with_its_hold(tmp_path, tiny_config):
+    """``hold = 3``: gamma follows the 0.3-s decision, and the checkpoint, its policy and the
+    exported program all carry the hold, so pz-eval acts the way the policy was trained."""
+    from agents.evaluate import load_policy_source
+    from agents.export import export_policy
+
+    cfg = tmp_path / "hold.toml"
+    cfg.write_text("hold = 3\n" + tiny_config.read_text())
+    main(["--algo", "ppo", "--scenario", "figure_eight_1", "--frames", "300", "--seed", "2",
+          "--out", str(tmp_path / "run"), "--config", str(cfg), "--quiet"])
+    train = json.loads((tmp_path / "run" / "config.json").read_text())["train"]
+    assert train["hold"] == 3 and train["gamma"] == pytest.approx(1 - 0.3 / 20.0)
+    final = tmp_path / "run" / "checkpoints" / "final.pt"
+    assert CheckpointPolicy(load_policy_source(final)).hold == 3
+    program = export_policy(final, tmp_path / "p.pt2")
+    assert load_policy_source(program)["hold"] == 3 and CheckpointPolicy(load_policy_source(program)).hold == 3
+    with pytest.raises(ConfigError, match="hold must be > 0"):
+        load_train_config("ppo", tiny_config, {"hold": 0})

@@ -151,6 +151,28 @@ def test_malformed_submissions_are_recorded_failures(setup, reason, db, tmp_path
         load_submission(folder)
 
 
+def test_a_held_program_is_refused_with_the_reason(tmp_path):
+    """A program exported from a ``hold`` > 1 run acts once per ``hold`` steps; the leaderboard asks every
+    step, so it is refused before scoring rather than scored the wrong way."""
+    import zipfile
+
+    source = ROOT / "leaderboard" / "baselines" / "ppo-attn" / "figure_eight.pt2"
+    held = tmp_path / "held.pt2"
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(held, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith("/extra/meta.json"):
+                data = json.dumps({**json.loads(data), "hold": 5}).encode()
+            dst.writestr(info, data)
+    manifest = MANIFEST.format(name="held", policy='[policy]\nfigure_eight = "held.pt2"')
+    (tmp_path / "submission.toml").write_text(manifest)
+    with pytest.raises(SubmissionError, match="trained with hold = 5"):
+        load_submission(tmp_path)
+    (tmp_path / "plain.pt2").write_bytes(source.read_bytes())  # no hold in its meta: 1
+    (tmp_path / "submission.toml").write_text(MANIFEST.format(name="ok", policy='[policy]\nfigure_eight = "plain.pt2"'))
+    assert load_submission(tmp_path).policies == {"figure_eight": "plain.pt2"}
+
+
 def test_manifest_checks_report_every_problem(tmp_path):
     (tmp_path / "submission.toml").write_text('name = ""\nauthors = "me"\ncolour = "red"\nentry_point = "nomodule"\n')
     with pytest.raises(SubmissionError) as err:
