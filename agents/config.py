@@ -131,6 +131,9 @@ class TrainConfig:
     value_norm_decay: float = 0.3  # weight of each batch in the running return statistics
     init_spread: float = 0.3  # m/s^2: initial spread of the CAV residual (TanhNormal scale x half range)
     init_follow: float = 0.8  # initial probability of FOLLOW (light action 0) in every state
+    # m/s^2: initial spread of an exploration noise all CAVs of a step share (policy.TeamTanhNormal; a
+    # learned scalar); 0 = off, every CAV's noise independent. Needs ratio = "joint".
+    team_spread: float = 0.0
     act_only_on_faults: bool = True  # the env's gate: actions apply only inside recovery windows
     recovery_steps_only: bool = True  # the actor trains on the steps under recovery control only
     # reward per crash in training episodes (>= 0; None: the family's reward.crash_weight, e.g. 100 on the
@@ -199,6 +202,11 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
         raise ConfigError(f"crash_weight must be >= 0 (a cost) or left out for the family's, got {cfg.crash_weight}")
     if not 0 < cfg.value_norm_decay <= 1 or cfg.init_spread <= 0 or not 0 < cfg.init_follow < 1:
         raise ConfigError("value_norm_decay must be in (0, 1], init_spread > 0 and init_follow in (0, 1)")
+    if cfg.team_spread < 0:
+        raise ConfigError(f"team_spread must be >= 0 (m/s^2; 0 = off), got {cfg.team_spread}")
+    if cfg.team_spread > 0 and cfg.ratio != "joint":
+        raise ConfigError('team_spread needs ratio = "joint": with a shared noise the agents\' actions are not '
+                          'independent, so there is no per-agent probability to clip')
     return cfg
 
 

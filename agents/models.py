@@ -36,6 +36,7 @@ class ModelConfig:
     hidden: int = 64  # head hidden width
     attention: bool = True  # False gives the ppo baseline
     light_actions: int = 3  # light head classes: 3 for control.light_action "programme", 2 for "switch"
+    team: bool = False  # a learned team spread: exploration noise shared by all CAVs (TrainConfig.team_spread)
 
 
 def presence(kind: str, obs: torch.Tensor) -> torch.Tensor:
@@ -120,14 +121,21 @@ class RecoveryActor(nn.Module):
         h = cfg.hidden
         self.cav_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, 2))
         self.tl_head = nn.Sequential(nn.Linear(cfg.dim, h), nn.Tanh(), nn.Linear(h, cfg.light_actions))
+        # pre-softplus team spread, one state-independent scalar (policy.TeamTanhNormal)
+        self.team = nn.Parameter(torch.zeros(())) if cfg.team else None
+
+    def team_scale(self) -> torch.Tensor | None:
+        """The pre-tanh scale of the noise all CAVs share (a 0-d tensor), or None without a team spread."""
+        return None if self.team is None else nn.functional.softplus(self.team) + MIN_SCALE
 
     @torch.no_grad()
-    def init_nominal(self, scale: float, follow: float) -> None:
+    def init_nominal(self, scale: float, follow: float, team: float | None = None) -> None:
         """Start at nominal: the CAV location output exactly 0 in every state (its last-layer weights
         and bias zeroed, so tanh(loc) - the deterministic action - is a residual of exactly 0.0), the
         pre-tanh scale ``scale`` in every state (scale weights zeroed, bias softplus^-1), and light
         logits (b, 0, ..., 0) in every state with b = log(follow (K-1) / (1 - follow)), so
-        p(action 0) = ``follow`` (0 is FOLLOW the programme; "keep" with ``light_actions`` 2)."""
+        p(action 0) = ``follow`` (0 is FOLLOW the programme; "keep" with ``light_actions`` 2). With a
+        team spread its pre-tanh scale starts at ``team`` (the scale's if not given)."""
         cav, tl = self.cav_head[-1], self.tl_head[-1]
         cav.weight.zero_()
         cav.bias[0] = 0.0
@@ -136,6 +144,8 @@ class RecoveryActor(nn.Module):
         tl.bias.zero_()
         k = tl.out_features
         tl.bias[0] = math.log(follow * (k - 1) / (1.0 - follow))
+        if self.team is not None:
+            self.team.fill_(math.log(math.expm1(max((scale if team is None else team) - MIN_SCALE, 1e-6))))
 
     def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor):
         """(cav loc [B, Nc, 1], cav scale [B, Nc, 1], light logits [B, Nt, light_actions])."""

@@ -44,6 +44,67 @@ class SlotTanhNormal(TanhNormal):
         return value, log_prob * self.present
 
 
+class TeamTanhNormal(SlotTanhNormal):
+    """:class:`SlotTanhNormal` plus one exploration noise that all present CAVs of a step share.
+
+    Pre-tanh, slot i's value is u_i = loc_i + scale_i e_i + team z, with e_i and z independent
+    standard normals: a joint Gaussian with covariance diag(scale^2) + team^2 11^T over the present
+    slots, so exploring a push of the whole team does not take n independent draws. ``team`` is the
+    pre-tanh team scale, broadcastable to ``loc`` ([B, Nc, 1], equal over slots). The joint
+    log-probability (Sherman-Morrison) is the independent one plus
+    c = team^2 S1^2 / (2 (1 + team^2 S0)) - log(1 + team^2 S0) / 2, with S0 = sum 1 / scale_i^2 and
+    S1 = sum r_i / scale_i^2 over present slots (r = u - loc); c is spread evenly over the present
+    slots, so the per-slot values sum to the joint one but are not per-agent probabilities (the
+    ``agent`` ratio is refused with a team spread). The median (deterministic action) is unchanged.
+    """
+
+    def __init__(self, loc, scale, present, team, low=-1.0, high=1.0):
+        super().__init__(loc, scale, present, low=low, high=high)
+        self.team = team.expand_as(loc)[..., :1, :]  # [B, 1, 1]
+
+    def _correction(self, preimage: torch.Tensor) -> torch.Tensor:
+        """c / n on every present slot ([..., B, Nc]) for pre-tanh values ``preimage`` [..., B, Nc, 1]."""
+        weight = self.present.unsqueeze(-1) / self.scale.pow(2)
+        s0 = weight.sum(-2, keepdim=True)
+        s1 = (weight * (preimage - self.loc)).sum(-2, keepdim=True)
+        t2 = self.team.pow(2)
+        c = 0.5 * t2 * s1.pow(2) / (1.0 + t2 * s0) - 0.5 * torch.log1p(t2 * s0)
+        n = self.present.sum(-1, keepdim=True).clamp(min=1.0)
+        return c[..., 0] / n * self.present
+
+    def _score(self, preimage: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+        jac = self.transforms[0].log_abs_det_jacobian(preimage, value).sum(-1)
+        return (self.base_dist.log_prob(preimage) - jac) * self.present + self._correction(preimage)
+
+    def _preimage(self, sample_shape, reparameterise: bool) -> torch.Tensor:
+        shape = torch.Size(sample_shape)
+        base = self.base_dist.rsample(shape) if reparameterise else self.base_dist.sample(shape)
+        z = torch.randn(shape + self.team.shape, dtype=base.dtype, device=base.device)
+        out = base + self.team * z
+        return out if reparameterise else out.detach()
+
+    def log_prob(self, value):
+        return super().log_prob(value) + self._correction(self.transforms[0].inv(value))
+
+    def rsample(self, sample_shape=()):
+        return self.transforms[0](self._preimage(sample_shape, True))
+
+    def sample(self, sample_shape=()):
+        with torch.no_grad():
+            return self.transforms[0](self._preimage(sample_shape, False))
+
+    def sample_and_log_prob(self, sample_shape=()):
+        preimage = self._preimage(sample_shape, False)
+        with torch.no_grad():
+            value = self.transforms[0](preimage)
+        return value, self._score(preimage, value)
+
+    def rsample_and_log_prob(self, sample_shape=()):
+        preimage = self._preimage(sample_shape, True)
+        value = self.transforms[0](preimage)
+        return value, self._score(preimage, value)
+
+
 class SlotCategorical(Categorical):
     """A light's action (follow / extend / end green, or keep / switch), masked like :class:`SlotTanhNormal`."""
 
@@ -93,11 +154,14 @@ class ActorParams(_GroupNet):
     def forward(self, *obs: torch.Tensor):
         cav, tl, lead = self.inputs(*obs)
         loc, scale, logits = self.net(cav, tl)
+        team = self.net.team_scale()
         out = []
         for kind in self.groups:
             if kind == "cav":
                 out += [loc.reshape(*lead, *loc.shape[1:]), scale.reshape(*lead, *scale.shape[1:]),
                         presence("cav", cav).reshape(*lead, cav.shape[1])]
+                if team is not None:
+                    out.append(team.expand(*lead, *scale.shape[1:]))
             else:
                 out += [logits.reshape(*lead, *logits.shape[1:]), presence("tl", tl).reshape(*lead, tl.shape[1])]
         return tuple(out)
@@ -143,19 +207,22 @@ class CriticValue(_GroupNet):
 
 
 def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tuple[float, float],
-                  init_spread: float | None = None, init_follow: float = 0.8):
+                  init_spread: float | None = None, init_follow: float = 0.8, team_spread: float | None = None):
     """(actor, critic) TorchRL modules for the groups of one env (``("cav",)``, ``("tl",)`` or both).
 
     With ``init_spread`` (m/s^2) the actor starts at nominal (:meth:`RecoveryActor.init_nominal`):
     CAV location 0 with a spread of about ``init_spread`` (the pre-tanh scale times the half range),
-    p(light action 0) = ``init_follow``."""
+    p(light action 0) = ``init_follow``; with ``cfg.team`` the shared CAV noise
+    (:class:`TeamTanhNormal`) starts at a spread of about ``team_spread`` (m/s^2; ``init_spread``'s
+    if not given)."""
     groups = tuple(k for k in KINDS if k in groups)
     in_keys = [(g, "observation") for g in groups]
     out_keys, dist_map, names, extra = [], {}, {}, {}
     for g in groups:
         if g == "cav":
             out_keys += [("params", "cav", "loc"), ("params", "cav", "scale"), ("params", "cav", "present")]
-            dist_map["cav"] = SlotTanhNormal
+            out_keys += [("params", "cav", "team")] if cfg.team else []
+            dist_map["cav"] = TeamTanhNormal if cfg.team else SlotTanhNormal
             extra["cav"] = {"low": action_bounds[0], "high": action_bounds[1]}
         else:
             out_keys += [("params", "tl", "logits"), ("params", "tl", "present")]
@@ -163,7 +230,8 @@ def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tupl
         names[g] = (g, "action")
     actor_net = RecoveryActor(cfg)
     if init_spread is not None:
-        actor_net.init_nominal(init_spread / (0.5 * (action_bounds[1] - action_bounds[0])), init_follow)
+        half = 0.5 * (action_bounds[1] - action_bounds[0])
+        actor_net.init_nominal(init_spread / half, init_follow, None if team_spread is None else team_spread / half)
     params = TensorDictModule(ActorParams(actor_net, groups), in_keys=in_keys, out_keys=out_keys)
     actor = ProbabilisticActor(
         params, in_keys=["params"], out_keys=[(g, "action") for g in groups],

@@ -148,10 +148,10 @@ class Trainer:
         np.random.seed(seed)
         lights = 3 if self.scenario.control.light_action == "programme" else 2
         gamma, lmbda = discounts(cfg, self.scenario.family, self.scenario.step_length * cfg.hold)
-        self.cfg = cfg = dataclasses.replace(cfg, gamma=gamma, lmbda=lmbda,
-                                             model=dataclasses.replace(cfg.model, light_actions=lights))
+        model = dataclasses.replace(cfg.model, light_actions=lights, team=cfg.team_spread > 0 and "cav" in self.groups)
+        self.cfg = cfg = dataclasses.replace(cfg, gamma=gamma, lmbda=lmbda, model=model)
         self.actor, self.critic = build_modules(cfg.model, self.groups, self.bounds, init_spread=cfg.init_spread,
-                                                init_follow=cfg.init_follow)
+                                                init_follow=cfg.init_follow, team_spread=cfg.team_spread)
         self.actor.to(self.device)
         self.critic.to(self.device)
         coeffs = {"cav": cfg.entropy_cav, "tl": cfg.entropy_tl}
