@@ -37,7 +37,9 @@ tasks; ``--workers`` still bounds the subprocesses at once. The CPU time printed
 machine's processes only, not the cluster's.
 
 ``--resume`` continues a study in ``OUT`` (the plan must be the one it started with); without it a
-folder that already holds a study is refused. A killed study loses at most the runs in flight.
+folder that already holds a study is refused. A killed study loses at most what its runs in flight
+did since their last checkpoint (every ``checkpoint_every`` batches): their ``pz-train --resume``
+continues from it. Such a run's CPU time in ``cost.json`` counts the resumed part only.
 """
 
 from __future__ import annotations
@@ -487,7 +489,7 @@ class Study:
         p = self.plan
         frames = p.frames[run.variant]
         cmd = [sys.executable, "-m", "agents.train", "--algo", run.algo, "--scenario", run.variant,
-               "--frames", str(frames), "--seed", str(run.seed), "--out", str(self.run_dir(run)), "--quiet"]
+               "--frames", str(frames), "--seed", str(run.seed), "--out", str(self.run_dir(run)), "--quiet", "--resume"]
         if self.train_config_path is not None:
             cmd += ["--config", str(self.train_config_path)]
         if self.ray is not None:
@@ -497,8 +499,8 @@ class Study:
         est = (p.cost.train_startup_s + frames / p.cost.frames_per_s(run.variant, fam)
                + own_eval * p.cost.episode(run.variant, fam))
 
-        def prepare() -> None:  # a run killed half-way is started again from scratch, unscored
-            if self.run_dir(run).exists():
+        def prepare() -> None:  # a run killed half-way continues from its last checkpoint (--resume), unscored
+            if self.run_dir(run).exists() and not (self.run_dir(run) / "checkpoints" / "last.pt").is_file():
                 shutil.rmtree(self.run_dir(run))
             for variant in self.eval_targets(run):
                 self.eval_file(run.system, variant).unlink(missing_ok=True)
@@ -641,7 +643,7 @@ class Study:
             if task.prepare is not None:
                 task.prepare()
             task.log.parent.mkdir(parents=True, exist_ok=True)
-            with task.log.open("w") as log:
+            with task.log.open("a") as log:  # a resumed task's log follows its earlier attempt's
                 for cmd in task.commands:
                     log.write("$ " + " ".join(cmd) + "\n")
                     log.flush()

@@ -40,7 +40,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 import mixedautonomy_env as ma
-from agents.checkpoint import checkpoint_state, save_checkpoint
+from agents.checkpoint import CheckpointError, checkpoint_state, load_checkpoint, save_checkpoint
 from agents.config import ALGOS, TrainConfig, discounts, load_train_config
 from agents.policy import build_modules
 from agents.torchrl_env import SeededCollector, make_env
@@ -169,11 +169,12 @@ class Trainer:
                                       eps=cfg.adam_eps)
         self.frames = 0
 
-    def collector(self) -> Collector:
-        """The batch collector of this run (local processes, or Ray actors with ``ray``), seeded."""
+    def collector(self, batches_done: int = 0) -> Collector:
+        """The batch collector of this run (local processes, or Ray actors with ``ray``), seeded; after
+        ``batches_done`` batches (a resumed run) it collects the rest, seeded with ``seed + batches_done``."""
         make = functools.partial(make_env, self.scenario.id, self.overrides, seeds=self.seeds, hold=self.cfg.hold)
         per_batch = min(self.cfg.frames_per_batch, self.cfg.frames)
-        total = -(-self.cfg.frames // per_batch) * per_batch  # whole batches, at least `frames`
+        total = -(-self.cfg.frames // per_batch) * per_batch - batches_done * per_batch  # whole batches
         kwargs = dict(frames_per_batch=per_batch, total_frames=total, policy_device=self.device,
                       env_device="cpu", storing_device="cpu", auto_register_policy_transforms=False)
         if self.ray is not None:
@@ -182,7 +183,7 @@ class Trainer:
             collector = Collector(make, self.actor, num_collectors=self.workers, sync=True, **kwargs)
         else:
             collector = Collector(make(), self.actor, **kwargs)
-        collector.set_seed(self.seed)
+        collector.set_seed(self.seed + batches_done)
         return collector
 
     def _ray_collector(self, make, kwargs: dict[str, Any]):
@@ -202,19 +203,27 @@ class Trainer:
         collector.update_policy_weights_()  # set up the weight sync (the actors start from these weights)
         return collector
 
-    def run(self) -> Path:
-        """Train; return the path of the final checkpoint."""
+    def run(self, resume: bool = False) -> Path:
+        """Train; return the path of the final checkpoint. With ``resume``, a run folder that holds
+        ``checkpoints/last.pt`` of this same run (:meth:`resume`) continues from it."""
+        last = self.out / "checkpoints" / "last.pt"
+        final = self.out / "checkpoints" / "final.pt"
+        batch_no = self.resume() if resume and last.is_file() else 0
+        batches = -(-self.cfg.frames // min(self.cfg.frames_per_batch, self.cfg.frames))
+        if batch_no and (final.is_file() or batch_no >= batches):
+            if not final.is_file():
+                self.save(final)
+            return final
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "checkpoints").mkdir(exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(self._resolved(), indent=2))
-        log = _Log(self.out)
+        log = _Log(self.out, keep_batches=batch_no)
         bar = _progress(self.cfg.frames, self.quiet)
-        collector = self.collector()
+        bar.update(self.frames)
+        collector = self.collector(batch_no)
         every = self.cfg.curve_every
         validation = Validation(self.scenario.id, self.cfg.curve_episodes, self.out) if every > 0 else None
-        batches = -(-self.cfg.frames // min(self.cfg.frames_per_batch, self.cfg.frames))
-        start, returns, batch_no = time.perf_counter(), [], 0
-        last = self.out / "checkpoints" / "last.pt"
+        start, returns, start_frames = time.perf_counter(), [], self.frames
         try:
             for data in collector:
                 batch_no += 1
@@ -222,7 +231,7 @@ class Trainer:
                 returns += self._finished_returns(data)
                 stats = self.update(data)
                 collector.update_policy_weights_()
-                fps = self.frames / (time.perf_counter() - start)
+                fps = (self.frames - start_frames) / (time.perf_counter() - start)
                 row = {"batch": batch_no, "frames": self.frames, "fps": fps,
                        "mean_return": float(np.mean(returns[-10:])) if returns else float("nan"),
                        "episodes": len(returns), **stats}
@@ -240,10 +249,33 @@ class Trainer:
                 validation.close()
             bar.close()
             log.close()
-        final = self.out / "checkpoints" / "final.pt"
         self.save(final)
         self.save(last)
         return final
+
+    def resume(self) -> int:
+        """Load ``checkpoints/last.pt`` (weights, optimiser with its adapted learning rate, value
+        statistics, frames) and return the number of batches it holds. The run folder's config.json
+        must be this run's (seed, scenario, train config; settings newer than the run take their
+        defaults), else :class:`ConfigError`. A resumed run collects its remaining batches from fresh
+        episodes, so it is not bit for bit the run it continues had it not stopped."""
+        saved = json.loads((self.out / "config.json").read_text()) if (self.out / "config.json").is_file() else {}
+        mine = self._resolved()
+        for key in ("seed", "scenario"):
+            if saved.get(key) != mine[key]:
+                raise ConfigError(f"--resume: {self.out} holds another run ({key} differs); use a new --out")
+        differs = _differences(saved.get("train", {}), mine["train"])
+        if differs:
+            raise ConfigError(f"--resume: {self.out} was trained with other settings ({', '.join(differs)}); "
+                              f"use the same --config and --frames, or a new --out")
+        state = load_checkpoint(self.out / "checkpoints" / "last.pt", algo=self.cfg.algo)
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.optim.load_state_dict(state["optimizer"])
+        self.frames = int(state["frames"])
+        per_batch = min(self.cfg.frames_per_batch, self.cfg.frames)
+        logger.info("resuming %s at %d frames (batch %d)", self.out, self.frames, self.frames // per_batch)
+        return self.frames // per_batch
 
     def _finished_returns(self, data) -> list[float]:
         g = self.groups[0]
@@ -431,12 +463,35 @@ class Trainer:
                              "sumo": ma.networks.sumo_version()}}
 
 
-class _Log:
-    """log.csv, plus TensorBoard scalars when TensorBoard is installed."""
+def _differences(saved: dict[str, Any], mine: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted names of the settings whose values differ; a setting only one side has must be at
+    ``TrainConfig``'s default on that side (a run older than the setting) - here: left out."""
+    out = []
+    for key in saved.keys() & mine.keys():
+        a, b = saved[key], mine[key]
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b and not (isinstance(a, list) and list(a) == list(b or [])):
+            out.append(f"{prefix}{key}")
+    return sorted(out)
 
-    def __init__(self, out: Path) -> None:
-        self._file = (out / "log.csv").open("w", newline="")
+
+class _Log:
+    """log.csv, plus TensorBoard scalars when TensorBoard is installed. With ``keep_batches`` (a
+    resumed run) the rows of the first ``keep_batches`` batches are kept and later ones dropped."""
+
+    def __init__(self, out: Path, keep_batches: int = 0) -> None:
+        path = out / "log.csv"
+        kept: list[dict[str, str]] = []
+        if keep_batches and path.is_file():
+            with path.open(newline="") as f:
+                kept = [row for row in csv.DictReader(f) if int(row["batch"]) <= keep_batches]
+        self._file = path.open("w", newline="")
         self._csv: csv.DictWriter | None = None
+        if kept:
+            self._csv = csv.DictWriter(self._file, fieldnames=list(kept[0]))
+            self._csv.writeheader()
+            self._csv.writerows(kept)
         try:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -490,7 +545,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--config", type=Path, help="a TOML file overriding configs/train/<algo>.toml")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (falls back to the CPU without CUDA)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint "
+                        "(same --config, --frames and --seed; a finished run is not trained again)")
     args = parser.parse_args(argv)
+    if args.resume and args.out is None:
+        parser.error("--resume needs --out: the run folder to continue")
     if args.frames is not None and args.frames <= 0:
         parser.error(f"--frames must be a positive number of env steps, got {args.frames}")
     if args.workers < 1:
@@ -520,8 +579,12 @@ def train(args: argparse.Namespace) -> Path:
         raise SystemExit(2) from exc
     out = args.out or Path("runs") / f"{args.scenario}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     torch.set_num_threads(1)
-    trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet, args.ray)
-    final = trainer.run()
+    try:
+        trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet, args.ray)
+        final = trainer.run(resume=args.resume)
+    except (ConfigError, CheckpointError) as exc:
+        print(f"pz-train: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from exc
     from agents.curves import write_curves
     from agents.evaluate import evaluate, summary_table, write_records
     from agents.export import export_policy
