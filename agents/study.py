@@ -142,6 +142,14 @@ class Plan:
     def variants(self) -> tuple[str, ...]:
         return self.seen + self.unseen
 
+    def family_train_config(self, family: str) -> dict[str, Any]:
+        """The train config of a family's runs: ``train_config`` with its ``[train_config.<family>]``
+        table (if any) merged over it."""
+        from mixedautonomy_env.config import merge_tables
+
+        base = {k: v for k, v in self.train_config.items() if k not in FAMILIES}
+        return merge_tables(base, self.train_config.get(family, {}))
+
     def family_variants(self, family: str, role: str = "all") -> tuple[str, ...]:
         pool = {"seen": self.seen, "unseen": self.unseen, "all": self.variants}[role]
         return tuple(v for v in pool if self.families[v] == family)
@@ -245,10 +253,14 @@ def parse_plan(data: dict[str, Any], where: str = "<plan>") -> Plan:
     train_config = data.get("train_config", {})
     if not isinstance(train_config, dict):
         raise fail(f"'train_config' must be a table (keys of configs/train/<algo>.toml), got {train_config!r}")
-    if "algo" in train_config:
-        raise fail("'train_config.algo' is not allowed: the plan's 'algos' choose the algo")
-    if "frames" in train_config:
-        raise fail("'train_config.frames' is not allowed: use the plan's 'frames'")
+    for where_, table in [("train_config", train_config)] + [
+            (f"train_config.{f}", train_config[f]) for f in FAMILIES if f in train_config]:
+        if not isinstance(table, dict):
+            raise fail(f"'{where_}' must be a table (keys of configs/train/<algo>.toml), got {table!r}")
+        if "algo" in table:
+            raise fail(f"'{where_}.algo' is not allowed: the plan's 'algos' choose the algo")
+        if "frames" in table:
+            raise fail(f"'{where_}.frames' is not allowed: use the plan's 'frames'")
     cost = _parse_cost(data.get("cost", {}), fail, known)
     return Plan(path=where, name=name, seen=seen, unseen=unseen, algos=algos, train_seeds=tuple(seeds),
                 frames=frames, eval_seeds=eval_seeds, references=references, output=output,
@@ -333,16 +345,18 @@ def _parse_cost(value: Any, fail, known: Sequence[str]) -> CostModel:
     return CostModel(**tables, **scalars)
 
 
-def check_train_config(plan: Plan, path: Path) -> None:
-    """The plan's train_config must load for every algo (pz-train would reject it otherwise)."""
+def check_train_config(plan: Plan, path: Path, family: str | None = None) -> None:
+    """The plan's train_config (of ``family``'s runs, written to ``path``) must load for every algo
+    (pz-train would reject it otherwise)."""
     from agents.config import load_train_config
     from mixedautonomy_env.config import ConfigError
 
+    name = "train_config" if family is None or family not in plan.train_config else f"train_config.{family}"
     for algo in plan.algos:
         try:
             load_train_config(algo, path)
         except ConfigError as exc:
-            raise PlanError(f"plan {plan.path}: 'train_config' is not a valid pz-train config: {exc}") from exc
+            raise PlanError(f"plan {plan.path}: '{name}' is not a valid pz-train config: {exc}") from exc
 
 
 def toml_dumps(table: dict[str, Any], prefix: str = "") -> str:
@@ -444,7 +458,6 @@ class Study:
         self.ray = ray  # a Ray GCS address (HOST:PORT) passed on to every pz-train and pz-eval
         self.runs_dir, self.eval_dir = out / "runs", out / "eval"
         self.logs_dir, self.tmp_dir = out / "logs", out / "eval" / ".tmp"
-        self.train_config_path = out / "train_config.toml" if plan.train_config else None
         self._procs: set[subprocess.Popen] = set()
         self._lock = threading.Lock()
         self.outcomes: list[Outcome] = []
@@ -490,12 +503,13 @@ class Study:
         frames = p.frames[run.variant]
         cmd = [sys.executable, "-m", "agents.train", "--algo", run.algo, "--scenario", run.variant,
                "--frames", str(frames), "--seed", str(run.seed), "--out", str(self.run_dir(run)), "--quiet", "--resume"]
-        if self.train_config_path is not None:
-            cmd += ["--config", str(self.train_config_path)]
+        config = self.train_config_path(p.families[run.variant])
+        if config is not None:
+            cmd += ["--config", str(config)]
         if self.ray is not None:
             cmd += ["--ray", self.ray, "--workers", str(RAY_TRAIN_WORKERS)]
         fam = p.families[run.variant]
-        own_eval = int(p.train_config.get("eval_episodes", DEFAULT_TRAIN_EVAL_EPISODES))
+        own_eval = int(p.family_train_config(fam).get("eval_episodes", DEFAULT_TRAIN_EVAL_EPISODES))
         est = (p.cost.train_startup_s + frames / p.cost.frames_per_s(run.variant, fam)
                + own_eval * p.cost.episode(run.variant, fam))
 
@@ -605,6 +619,14 @@ class Study:
                 f"  start-up {a['train_startup_s']:g} CPU-s per pz-train (plus its own {a['train_own_eval_episodes']} "
                 f"evaluation episodes), {a['eval_startup_s']:g} per pz-eval call")
 
+    def train_config_path(self, family: str) -> Path | None:
+        """The --config file of a family's pz-train runs: ``train_config.toml``, or
+        ``train_config__<family>.toml`` where the plan has a ``[train_config.<family>]`` table; None
+        when the plan sets nothing."""
+        if family in self.plan.train_config:
+            return self.out / f"train_config__{family}.toml"
+        return self.out / "train_config.toml" if self.plan.family_train_config(family) else None
+
     # ---- running
     def prepare_out(self, resume: bool) -> None:
         marker = self.out / "study.json"
@@ -621,17 +643,20 @@ class Study:
                                 f"{', '.join(repr(k) for k in differ)}; use another --out for a new study")
         elif self.out.exists() and any(self.out.iterdir()) and not resume:
             raise PlanError(f"{self.out} is not empty and holds no study: choose another --out")
-        if self.train_config_path is not None:  # checked before anything is written
-            import tempfile
+        configs = {f: self.train_config_path(f) for f in self.plan.plan_families}
+        import tempfile
 
-            with tempfile.TemporaryDirectory() as tmp:
-                probe = Path(tmp) / "train_config.toml"
-                probe.write_text(toml_dumps(self.plan.train_config))
-                check_train_config(self.plan, probe)
+        with tempfile.TemporaryDirectory() as tmp:  # checked before anything is written
+            for family, path in configs.items():
+                if path is not None:
+                    probe = Path(tmp) / path.name
+                    probe.write_text(toml_dumps(self.plan.family_train_config(family)))
+                    check_train_config(self.plan, probe, family)
         self.out.mkdir(parents=True, exist_ok=True)
         atomic_write(marker, json.dumps(record, indent=2) + "\n")
-        if self.train_config_path is not None:
-            atomic_write(self.train_config_path, toml_dumps(self.plan.train_config))
+        for family, path in configs.items():
+            if path is not None:
+                atomic_write(path, toml_dumps(self.plan.family_train_config(family)))
         for d in (self.runs_dir, self.eval_dir, self.logs_dir, self.tmp_dir):
             d.mkdir(parents=True, exist_ok=True)
 

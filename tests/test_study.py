@@ -197,3 +197,36 @@ def test_a_run_trained_again_drops_its_old_scores(tmp_path):
         f.write_text("{}\n")
     st.train_task(run).prepare()
     assert [f.exists() for f in files] == [False, False, True, True]
+
+
+def test_a_family_table_gives_that_familys_runs_their_own_train_config(tmp_path):
+    """``[train_config.<family>]`` merges over ``[train_config]`` for that family's runs only; a
+    bad value in it is an error naming the table."""
+    text = TINY + "[train_config.figure_eight]\nhold = 3\n"
+    st = study.Study(study.load_plan(_plan(tmp_path, text)), tmp_path / "out")
+    assert st.plan.family_train_config("figure_eight") == {"eval_episodes": 1, "hold": 3}
+    assert st.plan.family_train_config("grid") == {"eval_episodes": 1}
+    st.prepare_out(resume=False)
+    path = tmp_path / "out" / "train_config__figure_eight.toml"
+    assert path.is_file() and "hold = 3" in path.read_text()
+    cmd = st.train_task(st.train_runs()[0]).commands[0]
+    assert cmd[cmd.index("--config") + 1] == str(path) and "--resume" in cmd
+    bad = _plan(tmp_path, TINY + "[train_config.figure_eight]\nhold = 0\n")
+    with pytest.raises(study.PlanError, match="'train_config.figure_eight' is not a valid pz-train config"):
+        study.Study(study.load_plan(bad), tmp_path / "bad").prepare_out(resume=False)
+    with pytest.raises(study.PlanError, match="'train_config.figure_eight.frames' is not allowed"):
+        study.load_plan(_plan(tmp_path, TINY + "[train_config.figure_eight]\nframes = 5\n"))
+
+
+def test_a_run_killed_half_way_is_kept_for_its_resume(tmp_path):
+    """A run folder with a last checkpoint survives the task's preparation (pz-train --resume goes
+    on from it); one without is cleared."""
+    st = study.Study(study.load_plan(_plan(tmp_path)), tmp_path / "out")
+    run, other = st.train_runs()[:2]
+    (st.run_dir(run) / "checkpoints").mkdir(parents=True)
+    (st.run_dir(run) / "checkpoints" / "last.pt").write_bytes(b"x")
+    st.run_dir(other).mkdir(parents=True)
+    (st.run_dir(other) / "log.csv").write_text("batch\n")
+    st.train_task(run).prepare()
+    st.train_task(other).prepare()
+    assert (st.run_dir(run) / "checkpoints" / "last.pt").is_file() and not st.run_dir(other).exists()
