@@ -51,6 +51,16 @@ advantages say otherwise:
   ``crash_weight = 1`` with a 5-s horizon gave the critic an explained variance of 0.8-0.9 instead of ~0,
   but the policy gained only +0.04 km/h at 60 000 frames and not more at 187 500
   (``docs/learning/probes_2026-12-16``, section 4), so the default stays the family's.
+* **Team spread** (``team_spread``, m/s^2, default 0 = off): an exploration noise that all CAVs of a
+  step share, on top of each one's own (``init_spread``): pre-tanh, CAV i plays
+  loc_i + scale_i e_i + team z with one z per step (:class:`agents.policy.TeamTanhNormal`; the team
+  scale is one learned parameter, the joint log-probability is exact). The figure eight's and the
+  merge's headroom is one push of the whole team (+1 m/s^2), and a gain that needs every CAV to push
+  is hard to find with independent noise: the reward credits no single CAV for it, and moving all
+  means together costs n times the KL. With 1.0 (and ``hold``) one training seed gained +0.19 km/h
+  on both families on the validation seeds, where the same runs without it gained 0.00-0.11
+  (``docs/learning/probes_2026-12-17``, section 4). The deterministic action is unchanged (tanh of
+  the location), so evaluation, export and the leaderboard see no difference. Needs the joint ratio.
 * **Decision interval** (``hold``, default 1): the policy acts once per ``hold`` env steps and its
   actions are held in between (:class:`mixedautonomy_env.wrappers.ActionHold`; a decision ends
   early when a recovery window opens or closes, so each window starts with a fresh decision). Frames

@@ -38,6 +38,7 @@ from mixedautonomy_env.networks import cache_root
 from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
 from mixedautonomy_env.protocol import evaluation_overrides
 from mixedautonomy_env.scaleout import connect, run_tasks
+from mixedautonomy_env.wrappers import ActionHold
 
 
 def env_overrides(suite: Suite, scenario: str) -> dict[str, Any]:
@@ -115,8 +116,12 @@ def _failed(task: dict[str, Any], failure: ScoringError, index: int | None, done
 
 def _episode(env: ma.MixedAutonomyEnv, submission: dict | None, box: Jail | None, suite: Suite, index: int,
              seed: int) -> dict[str, Any]:
-    """One episode with a fresh policy process, told the episode's index (not its seed)."""
-    obs, infos = env.reset(seed=seed)
+    """One episode with a fresh policy process, told the episode's index (not its seed). A program
+    with a ``hold`` (the submission's ``holds`` for the family) is asked once per decision, its
+    actions held in between (:class:`ActionHold`, as the evaluation protocol does)."""
+    hold = (submission or {}).get("holds", {}).get(env.config.family, 1)
+    stepper = ActionHold(env, hold) if hold != 1 else env
+    obs, infos = stepper.reset(seed=seed)
     if submission is None:
         while env.agents:
             obs, _, _, _, infos = env.step({})
@@ -137,7 +142,7 @@ def _episode(env: ma.MixedAutonomyEnv, submission: dict | None, box: Jail | None
                     raise ScoringError("timeout", f"the policy's calls took more than {limits.episode_seconds:g} s in "
                                              "one episode (limits.episode_seconds)")
             try:
-                obs, _, _, _, infos = env.step(actions)
+                obs, _, _, _, infos = stepper.step(actions)
             except (ValueError, TypeError) as exc:  # the env's checks of actions
                 if not actions:
                     raise
@@ -228,7 +233,8 @@ def _prepare(folder: str | Path | None, staging: Path, suite: Suite
 
 
 def _payload(sub: Submission) -> dict[str, Any]:
-    return {"kind": sub.kind, "folder": str(sub.folder), "policies": sub.policies, "entry_point": sub.entry_point}
+    return {"kind": sub.kind, "folder": str(sub.folder), "policies": sub.policies, "entry_point": sub.entry_point,
+            "holds": sub.holds}
 
 
 def _run(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[dict[str, Any]]:

@@ -11,9 +11,10 @@
                                            #   [policy] figure_eight = "f8.pt2", grid = "grid.pt2", ...
     # entry_point = "my_policy:make_policy"  # instead of policy: Python, run in the sandbox
 
-Everything is checked before scoring starts; :class:`SubmissionError` lists every problem found. The
-leaderboard asks a policy for actions every env step, so a program exported from a ``pz-train`` run
-with ``hold`` > 1 (one decision per ``hold`` steps) is refused rather than scored the wrong way.
+Everything is checked before scoring starts; :class:`SubmissionError` lists every problem found. A
+program exported from a ``pz-train`` run with ``hold`` > 1 (one decision per ``hold`` env steps,
+recorded in its metadata) is asked once per decision, its actions held in between, as ``pz-eval``
+does (:class:`mixedautonomy_env.wrappers.ActionHold`); ``hold`` is at most :data:`MAX_HOLD`.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import shutil
 import stat
 import tomllib
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from leaderboard.reasons import ScoringError
@@ -58,6 +59,7 @@ class Submission:
     kind: str  # "export" or "python"
     policies: dict[str, str]  # family -> exported program file (kind "export")
     entry_point: str = ""  # "module:function" (kind "python")
+    holds: dict[str, int] = field(default_factory=dict)  # family -> env steps per decision (> 1 only)
 
     @property
     def digest(self) -> str:
@@ -106,8 +108,9 @@ def load_submission(folder: str | Path) -> Submission:
     if has_policy == has_entry:
         problems.append("give exactly one of 'policy' (exported programs) and 'entry_point' (Python)")
     policies: dict[str, str] = {}
+    holds: dict[str, int] = {}
     if has_policy:
-        policies, more = _policies(folder, data["policy"])
+        policies, holds, more = _policies(folder, data["policy"])
         problems += more
     entry = data.get("entry_point", "")
     if has_entry:
@@ -115,27 +118,31 @@ def load_submission(folder: str | Path) -> Submission:
     if problems:
         raise SubmissionError(folder, problems)
     return Submission(folder, data["name"].strip(), tuple(data["authors"]), data["contact"], data["description"],
-                      data["algorithm"], "export" if has_policy else "python", policies, entry)
+                      data["algorithm"], "export" if has_policy else "python", policies, entry, holds)
 
 
-def _policies(folder: Path, value) -> tuple[dict[str, str], list[str]]:
+MAX_HOLD = 100  # env steps per decision a program may declare (10 s on the figure eight, 100 s on the merge)
+
+
+def _policies(folder: Path, value) -> tuple[dict[str, str], dict[str, int], list[str]]:
     if isinstance(value, str):
         mapping = dict.fromkeys(FAMILIES, value)
     elif isinstance(value, dict):
         mapping = value
     else:
-        return {}, [f"field 'policy' must be a file name or a table of family = file, got {type(value).__name__}"]
-    problems = []
+        return {}, {}, [f"field 'policy' must be a file name or a table of family = file, got {type(value).__name__}"]
+    problems, holds = [], {}
     for family, name in mapping.items():
         if family not in FAMILIES:
             problems.append(f"policy table: unknown family {family!r}; families: {', '.join(FAMILIES)}")
         elif not isinstance(name, str) or not (folder / name).is_file():
             problems.append(f"policy file {name!r} (family {family}) is missing")
-        elif (hold := program_hold(folder / name)) != 1:
-            problems.append(f"policy file {name!r} (family {family}) was trained with hold = {hold} (one decision per "
-                            f"{hold} env steps), but the leaderboard asks a policy every step: submit a policy trained "
-                            "with hold = 1")
-    return {f: n for f, n in mapping.items() if f in FAMILIES}, problems
+        elif not 1 <= (hold := program_hold(folder / name)) <= MAX_HOLD:
+            problems.append(f"policy file {name!r} (family {family}) declares hold = {hold} env steps per decision; "
+                            f"it must be 1 to {MAX_HOLD} (pz-train's hold)")
+        elif hold > 1:
+            holds[family] = hold
+    return {f: n for f, n in mapping.items() if f in FAMILIES}, holds, problems
 
 
 def program_hold(path: Path) -> int:

@@ -151,26 +151,59 @@ def test_malformed_submissions_are_recorded_failures(setup, reason, db, tmp_path
         load_submission(folder)
 
 
-def test_a_held_program_is_refused_with_the_reason(tmp_path):
-    """A program exported from a ``hold`` > 1 run acts once per ``hold`` steps; the leaderboard asks every
-    step, so it is refused before scoring rather than scored the wrong way."""
+def _with_hold(source: Path, target: Path, hold) -> Path:
+    """A copy of an exported program whose metadata declares ``hold``."""
     import zipfile
 
-    source = ROOT / "leaderboard" / "baselines" / "ppo-attn" / "figure_eight.pt2"
-    held = tmp_path / "held.pt2"
-    with zipfile.ZipFile(source) as src, zipfile.ZipFile(held, "w") as dst:
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(target, "w") as dst:
         for info in src.infolist():
             data = src.read(info)
             if info.filename.endswith("/extra/meta.json"):
-                data = json.dumps({**json.loads(data), "hold": 5}).encode()
+                data = json.dumps({**json.loads(data), "hold": hold}).encode()
             dst.writestr(info, data)
-    manifest = MANIFEST.format(name="held", policy='[policy]\nfigure_eight = "held.pt2"')
+    return target
+
+
+def test_a_held_program_is_scored_the_way_pz_eval_runs_it(tmp_path, db):
+    """A program exported from a ``hold`` = 3 run is asked once per 3 steps, its actions held in
+    between: each of its leaderboard episodes equals the evaluation protocol's ``run_episode`` with
+    ``hold=3``. A hold outside 1-100 is refused before scoring; a program without one acts every step."""
+    import mixedautonomy_env as ma
+    from agents.evaluate import CheckpointPolicy, episode_policy, load_policy_source
+    from mixedautonomy_env.protocol import run_episode
+
+    source = ROOT / "leaderboard" / "baselines" / "ppo-attn" / "figure_eight.pt2"
+    held = _with_hold(source, tmp_path / "held.pt2", 3)
+    (tmp_path / "grid.pt2").write_bytes((source.parent / "grid.pt2").read_bytes())  # the suite has a grid too
+    manifest = MANIFEST.format(name="held", policy='[policy]\nfigure_eight = "held.pt2"\ngrid = "grid.pt2"')
     (tmp_path / "submission.toml").write_text(manifest)
-    with pytest.raises(SubmissionError, match="trained with hold = 5"):
+    assert load_submission(tmp_path).holds == {"figure_eight": 3}
+    run = scoring.score(tmp_path, suite=SUITE, db=db)
+    assert run_row(db, run)[:2] == ("complete", None)
+    conn = sqlite3.connect(db)
+    rows = conn.execute("SELECT scenario, seed, metrics FROM episodes WHERE run_id = ? AND scenario LIKE "
+                        "'figure_eight%'", (run,)).fetchall()
+    assert len(rows) == 2
+    policy = CheckpointPolicy(load_policy_source(held))
+    assert policy.hold == 3
+    every_step = []
+    for sid, seed, metrics in rows:
+        env = ma.parallel_env(sid, **scoring.env_overrides(SUITE, sid))
+        try:
+            act = episode_policy(env, policy, False)
+            direct = run_episode(env, act, seed, hold=policy.hold)
+            every_step.append(run_episode(env, act, seed)["mean_speed_kmh"] != direct["mean_speed_kmh"])
+        finally:
+            env.close()
+        assert json.loads(metrics)["mean_speed_kmh"] == pytest.approx(direct["mean_speed_kmh"], abs=1e-9)
+    assert any(every_step), "holding must change these episodes, or this test shows nothing"
+    _with_hold(source, tmp_path / "held.pt2", 500)
+    with pytest.raises(SubmissionError, match="declares hold = 500"):
         load_submission(tmp_path)
     (tmp_path / "plain.pt2").write_bytes(source.read_bytes())  # no hold in its meta: 1
     (tmp_path / "submission.toml").write_text(MANIFEST.format(name="ok", policy='[policy]\nfigure_eight = "plain.pt2"'))
-    assert load_submission(tmp_path).policies == {"figure_eight": "plain.pt2"}
+    sub = load_submission(tmp_path)
+    assert sub.policies == {"figure_eight": "plain.pt2"} and sub.holds == {}
 
 
 def test_manifest_checks_report_every_problem(tmp_path):
