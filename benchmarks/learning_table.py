@@ -2,6 +2,7 @@
 
     pz-study --plan learning --workers 2 --out runs/study/learning
     python benchmarks/learning_table.py runs/study/learning [--plan learning] > docs/learning/study.md
+    python benchmarks/learning_table.py docs/learning/study_team --plan learning_team > docs/learning/study_team.md
 
 Per variant (each family's seen variant and its unseen one): the headline metric (mean speed km/h;
 outflow veh/h on the bottleneck) of none, expert, ppo and ppo-attn, where a trained system's value on
@@ -57,8 +58,9 @@ def main() -> None:
     plan = load_plan(args.plan)
     results = load_results(plan, args.out)
     n = len(plan.eval_seeds)
+    frames = ", ".join(f"{v} {plan.frames[v]}" for v in plan.seen)
     print(f"Held-out evaluation seeds {plan.eval_seeds[0]}-{plan.eval_seeds[-1]} ({n}), training seeds "
-          f"{list(plan.train_seeds)}, {plan.frames[plan.seen[0]]} frames per run; paired by evaluation seed.\n")
+          f"{list(plan.train_seeds)}, frames per run: {frames}; paired by evaluation seed.\n")
     print("\n".join(rows(plan, results)))
     cost = args.out / "cost.json"
     if cost.is_file():
