@@ -57,10 +57,13 @@ advantages say otherwise:
   scale is one learned parameter, the joint log-probability is exact). The figure eight's and the
   merge's headroom is one push of the whole team (+1 m/s^2), and a gain that needs every CAV to push
   is hard to find with independent noise: the reward credits no single CAV for it, and moving all
-  means together costs n times the KL. With 1.0 (and ``hold``) one training seed gained +0.19 km/h
-  on both families on the validation seeds, where the same runs without it gained 0.00-0.11
-  (``docs/learning/probes_2026-12-17``, section 4). The deterministic action is unchanged (tanh of
-  the location), so evaluation, export and the leaderboard see no difference. Needs the joint ratio.
+  means together costs n times the KL. With 1.0 (and ``hold``) every training seed tried climbed to
+  a push of +1.0 (merge) to +1.7 m/s^2 (figure eight), where the same runs without it stayed at
+  +0.00 to +0.42 (``docs/learning/probes_2026-12-17``, section 4); on held-out seeds ppo-attn then
+  beats no recovery on both families, seen and unseen (the README's second learning study). It is
+  off by default so that runs and studies begun without it keep their settings. The deterministic
+  action is unchanged (tanh of the location), so evaluation and export see no difference. Needs the
+  joint ratio.
 * **Decision interval** (``hold``, default 1): the policy acts once per ``hold`` env steps and its
   actions are held in between (:class:`mixedautonomy_env.wrappers.ActionHold`; a decision ends
   early when a recovery window opens or closes, so each window starts with a fresh decision). Frames
