@@ -152,14 +152,15 @@ def test_malformed_submissions_are_recorded_failures(setup, reason, db, tmp_path
 
 
 def _with_hold(source: Path, target: Path, hold) -> Path:
-    """A copy of an exported program whose metadata declares ``hold``."""
+    """A copy of an exported program whose metadata declares ``hold`` (None: no ``hold`` at all)."""
     import zipfile
 
     with zipfile.ZipFile(source) as src, zipfile.ZipFile(target, "w") as dst:
         for info in src.infolist():
             data = src.read(info)
             if info.filename.endswith("/extra/meta.json"):
-                data = json.dumps({**json.loads(data), "hold": hold}).encode()
+                meta = {k: v for k, v in json.loads(data).items() if k != "hold"}
+                data = json.dumps(meta if hold is None else {**meta, "hold": hold}).encode()
             dst.writestr(info, data)
     return target
 
@@ -200,7 +201,7 @@ def test_a_held_program_is_scored_the_way_pz_eval_runs_it(tmp_path, db):
     _with_hold(source, tmp_path / "held.pt2", 500)
     with pytest.raises(SubmissionError, match="declares hold = 500"):
         load_submission(tmp_path)
-    (tmp_path / "plain.pt2").write_bytes(source.read_bytes())  # no hold in its meta: 1
+    _with_hold(source, tmp_path / "plain.pt2", None)  # no hold in its meta: 1
     (tmp_path / "submission.toml").write_text(MANIFEST.format(name="ok", policy='[policy]\nfigure_eight = "plain.pt2"'))
     sub = load_submission(tmp_path)
     assert sub.policies == {"figure_eight": "plain.pt2"} and sub.holds == {}
