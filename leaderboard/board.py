@@ -13,46 +13,43 @@ import numpy as np
 
 from leaderboard import store
 from leaderboard.reasons import clean, public
-from leaderboard.stats import iqm, normalise, probability_of_improvement, stratified_bootstrap
+from leaderboard.stats import Seeded, iqm, normalise, probability_of_improvement, stratified_bootstrap
 from leaderboard.suite import Suite
 
 HIGH = "expert"  # the reference that scores 1: a fixed scale that no retraining moves (like human-normalised Atari)
 RAW = ("crashes", "ttr_s", "nsr", "mean_speed_kmh")
 
 
-def _scores(conn: sqlite3.Connection, run: dict) -> tuple[dict[str, np.ndarray], list[dict]]:
+def _scores(conn: sqlite3.Connection, run: dict) -> tuple[Seeded, list[dict]]:
     rows = store.episodes(conn, run["id"])
-    by: dict[str, list[float]] = {}
+    by: Seeded = {}
     for r in rows:
-        by.setdefault(r["scenario"], []).append(r["composite"])
-    return {k: np.array(v) for k, v in by.items()}, rows
+        by.setdefault(r["scenario"], {})[r["seed"]] = r["composite"]
+    return by, rows
 
 
 def standings(conn: sqlite3.Connection, suite: Suite, split: str) -> dict[str, Any]:
-    """Every finished run of the split (this suite version), ranked by the IQM of normalised scores."""
+    """Every finished run of the split (this suite version), ranked by the IQM of its normalised
+    scores (each episode against the no-recovery episode of the same scenario and seed)."""
     runs = [{**r, "name": clean(r["name"], 64), "algorithm": clean(r["algorithm"], 64), "reason": public(r["reason"])}
             for r in store.latest_runs(conn, split, suite.version)]  # only text that is safe to publish
     complete = [r for r in runs if r["status"] == "complete"]
     data = {r["id"]: _scores(conn, r) for r in complete}
-    refs = {r["name"]: r for r in complete if r["kind"] == "reference"}
+    refs = {r["name"]: data[r["id"]][0] for r in complete if r["kind"] == "reference"}
     note = ""
     if "none" in refs and HIGH in refs:
-        low = {k: float(v.mean()) for k, v in data[refs["none"]["id"]][0].items()}
-        high = {k: float(v.mean()) for k, v in data[refs[HIGH]["id"]][0].items()}
-        norm = {rid: normalise({k: v for k, v in scores.items() if k in low and k in high}, low, high)
-                for rid, (scores, _) in data.items()}
+        norm = {rid: normalise(scores, refs["none"], refs[HIGH]) for rid, (scores, _) in data.items()}
     else:
         note = f"the no-recovery and {HIGH} references are not both scored yet: scores are raw composites"
-        norm = {rid: scores for rid, (scores, _) in data.items()}
+        norm = {rid: {k: np.array(list(v.values())) for k, v in scores.items()} for rid, (scores, _) in data.items()}
     entries = []
     for r in complete:
-        scores, rows = norm[r["id"]], data[r["id"]][1]
+        scores, (raw, rows) = norm[r["id"]], data[r["id"]]
         point, lo, hi = stratified_bootstrap(scores, iqm)
         entry = {**r, "iqm": point, "ci": (lo, hi), "episodes": len(rows),
                  "per_scenario": {k: float(v.mean()) for k, v in scores.items()}}
         for ref in ("none", HIGH):
-            other = norm[refs[ref]["id"]] if ref in refs else None
-            entry[f"p_vs_{ref}"] = probability_of_improvement(scores, other) if other is not None else math.nan
+            entry[f"p_vs_{ref}"] = probability_of_improvement(raw, refs[ref]) if ref in refs else math.nan
         for m in RAW:
             values = [row[m] for row in rows if row.get(m) is not None]
             entry[m] = float(np.mean(values)) if values else math.nan
@@ -102,9 +99,10 @@ def html_page(boards: list[dict], plots: dict[str, list[str]]) -> str:
              "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
              "td,th{border:1px solid #999;padding:4px 8px}th{background:#eee}</style></head><body>",
              "<h1>mixedautonomy leaderboard</h1>",
-             "<p>Normalised score per scenario: (composite - no recovery) / |expert - no recovery|, so no "
-             "recovery is 0 and the expert reference +1 (or -1 where it does worse); IQM over all (scenario, seed) "
-             "episodes with stratified-bootstrap 95% intervals.</p>"]
+             "<p>Normalised score per episode: (composite - no recovery on the same scenario and seed) / "
+             "|mean expert - mean no recovery| of the scenario, so no recovery is 0 and the expert reference +1 on "
+             "average (or -1 where it does worse); IQM over all (scenario, seed) episodes with stratified-bootstrap "
+             "95% intervals; P(&gt;ref) pairs episodes by seed.</p>"]
     for board in boards:
         parts.append(f"<h2>Split {html.escape(board['split'])} (suite v{html.escape(board['suite_version'])})</h2>")
         parts.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in HEADER) + "</tr>")

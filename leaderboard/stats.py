@@ -6,12 +6,14 @@ Composite per episode (higher is better), from the env's metrics::
     composite = mean_speed_kmh - 5 * crashes - 0.05 * ttr_s + 10 * recovery_rate
 
 with ``ttr_s`` the mean time to recovery (0 when no window closed) and ``recovery_rate`` =
-nsr / (nsr + unrecovered) (1 when no fault window opened). Normalised per scenario against the
-references' mean composites on the same seeds: ``(composite - none) / |expert - none|``, so the
-no-recovery reference scores 0 on average and the expert reference +1 (or -1 on a scenario where it
-does worse than no recovery: higher is always better) - a fixed scale that retraining the learned
-references does not move; where the two references lie within one point of each other the
-denominator is one point.
+nsr / (nsr + unrecovered) (1 when no fault window opened). Normalised per episode against the
+no-recovery reference's episode on the same (scenario, seed), on a per-scenario scale set by the
+expert reference: ``(composite - none[seed]) / |mean(expert) - mean(none)|``. Every entry runs the
+same (scenario, seed) list, so the seed's own difficulty cancels: the no-recovery reference scores
+exactly 0 on every episode and the expert +1 on average (or -1 on a scenario where it does worse
+than no recovery: higher is always better) - a fixed scale that retraining the learned references
+does not move; where the two references lie within one point of each other the denominator is one
+point. Probability of improvement pairs episodes the same way.
 """
 
 from __future__ import annotations
@@ -34,13 +36,20 @@ def composite(metrics: dict) -> float:
                  + RECOVERY_WEIGHT * rate)
 
 
-def normalise(scores: dict[str, np.ndarray], low: dict[str, float], high: dict[str, float]) -> dict[str, np.ndarray]:
-    """Per scenario: (score - low) / |high - low|, the denominator at least one point; higher stays
-    better, so where ``high`` is below ``low`` the high reference scores -1."""
+Seeded = dict[str, dict[int, float]]  # scenario -> seed -> composite
+
+
+def normalise(scores: Seeded, none: Seeded, expert: Seeded) -> dict[str, np.ndarray]:
+    """Per scenario, one value per seed that ``none`` also has: (score - none[seed]) / span, with
+    span = |mean(expert) - mean(none)| and at least one point. Scenarios that either reference lacks
+    are left out; so are seeds without a no-recovery episode."""
     out = {}
-    for sid, values in scores.items():
-        span = max(abs(high[sid] - low[sid]), 1.0)
-        out[sid] = (np.asarray(values, float) - low[sid]) / span
+    for sid, by_seed in scores.items():
+        if sid not in none or sid not in expert:
+            continue
+        span = max(abs(np.mean(list(expert[sid].values())) - np.mean(list(none[sid].values()))), 1.0)
+        seeds = sorted(set(by_seed) & set(none[sid]))
+        out[sid] = np.array([(by_seed[s] - none[sid][s]) / span for s in seeds], float)
     return out
 
 
@@ -70,11 +79,13 @@ def stratified_bootstrap(tasks: dict[str, np.ndarray], statistic: Callable[[np.n
     return point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
 
 
-def probability_of_improvement(x: dict[str, np.ndarray], y: dict[str, np.ndarray]) -> float:
-    """P(X > Y): per scenario the share of (x, y) pairs with x > y (ties count half), averaged."""
+def probability_of_improvement(x: Seeded, y: Seeded) -> float:
+    """P(X > Y), paired: per scenario the share of seeds both have where x is higher (ties count
+    half), averaged over scenarios."""
     probs = []
     for sid in x:
-        if sid in y and len(x[sid]) and len(y[sid]):
-            a, b = np.asarray(x[sid], float)[:, None], np.asarray(y[sid], float)[None, :]
+        seeds = sorted(set(x[sid]) & set(y.get(sid, {})))
+        if seeds:
+            a, b = np.array([x[sid][s] for s in seeds]), np.array([y[sid][s] for s in seeds])
             probs.append(float(((a > b) + 0.5 * (a == b)).mean()))
     return float(np.mean(probs)) if probs else math.nan

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from leaderboard import board, reasons, scoring, store
-from leaderboard.stats import composite, iqm, probability_of_improvement, stratified_bootstrap
+from leaderboard.stats import composite, iqm, normalise, probability_of_improvement, stratified_bootstrap
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import load_suite, read_test_seeds
 from mixedautonomy_env.config import ConfigError
@@ -87,7 +87,7 @@ def test_valid_exported_and_python_submissions_score_and_rank(db, exported):
     iqms = [e["iqm"] for e in table["entries"]]
     assert iqms == sorted(iqms, reverse=True), "ranked by IQM"
     none = next(e for e in table["entries"] if e["name"] == "none")
-    assert none["iqm"] == pytest.approx(0.0, abs=0.5) and none["p_vs_none"] == pytest.approx(0.5)
+    assert none["iqm"] == 0.0 and none["ci"] == (0.0, 0.0) and none["p_vs_none"] == pytest.approx(0.5)
 
 
 def test_same_submission_twice_same_numbers(db):
@@ -227,8 +227,22 @@ def test_bootstrap_against_known_answers():
     assert point == pytest.approx(sample.mean())
     assert lo == pytest.approx(sample.mean() - half, abs=0.05) and hi == pytest.approx(sample.mean() + half, abs=0.05)
     assert iqm(np.arange(8.0)) == pytest.approx(np.mean([2, 3, 4, 5]))
-    assert probability_of_improvement({"s": np.array([2.0, 3.0])}, {"s": np.array([1.0, 3.0])}) == pytest.approx(
-        (1 + 1 + 0 + 0.5) / 4)
+    assert probability_of_improvement({"s": {1: 2.0, 2: 3.0}}, {"s": {1: 1.0, 2: 3.0}}) == pytest.approx((1 + 0.5) / 2)
+    # paired by seed: x loses on every seed, though its values exceed most of y's
+    assert probability_of_improvement({"s": {1: 5.0, 2: 9.0}}, {"s": {1: 6.0, 2: 10.0}}) == 0.0
+
+
+def test_normalisation_pairs_each_episode_with_no_recovery_on_its_seed():
+    none = {"a": {1: 10.0, 2: 30.0, 3: 20.0}, "b": {1: 5.0}}
+    expert = {"a": {1: 14.0, 2: 34.0, 3: 24.0}, "b": {1: 5.2}}
+    entry = {"a": {1: 12.0, 2: 32.0, 3: 18.0}, "b": {1: 6.0}, "c": {1: 1.0}}
+    out = normalise(entry, none, expert)
+    assert set(out) == {"a", "b"}, "a scenario without references is left out"
+    np.testing.assert_allclose(out["a"], [0.5, 0.5, -0.5])  # the seeds' own spread (10..30) cancels; span 4
+    np.testing.assert_allclose(out["b"], [1.0])  # the references lie within one point: the span is one point
+    assert all((v == 0).all() for v in normalise(none, none, expert).values())
+    np.testing.assert_allclose(normalise(expert, none, expert)["a"], [1.0, 1.0, 1.0])
+    assert normalise({"a": {4: 1.0}}, none, expert)["a"].size == 0, "a seed that no recovery lacks is left out"
 
 
 def test_composite_by_hand():
