@@ -55,6 +55,10 @@ def standings(conn: sqlite3.Connection, suite: Suite, split: str) -> dict[str, A
             entry[m] = float(np.mean(values)) if values else math.nan
         entries.append(entry)
     entries.sort(key=lambda e: -e["iqm"] if not math.isnan(e["iqm"]) else math.inf)
+    unpaired = {e["name"]: e["episodes"] - sum(len(v) for v in norm[e["id"]].values()) for e in entries}
+    if not note and any(unpaired.values()):
+        note = "episodes without a no-recovery episode on the same scenario and seed are left out: " + ", ".join(
+            f"{name} {n}" for name, n in unpaired.items() if n)
     failed = [r for r in runs if r["status"] == "failed"]
     return {"split": split, "suite_version": suite.version, "entries": entries, "failed": failed, "note": note,
             "scenarios": sorted({k for e in entries for k in e["per_scenario"]})}

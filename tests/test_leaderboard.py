@@ -245,6 +245,26 @@ def test_normalisation_pairs_each_episode_with_no_recovery_on_its_seed():
     assert normalise({"a": {4: 1.0}}, none, expert)["a"].size == 0, "a seed that no recovery lacks is left out"
 
 
+def test_board_ranks_paired_scores_and_names_unpaired_episodes(tmp_path):
+    """A board built from stored episodes: seed-to-seed spread cancels, and an entry's episode that
+    has no no-recovery partner is left out and named in the note."""
+    conn = store.connect(tmp_path / "b.sqlite")
+    metrics = {"crashes": 0, "ttr_s": None, "nsr": 0, "mean_speed_kmh": 0.0}
+    rows = {"none": {1: 10.0, 2: 30.0}, "expert": {1: 12.0, 2: 32.0}, "better": {1: 11.0, 2: 31.0, 3: 99.0}}
+    for name, by_seed in rows.items():
+        kind = "submission" if name == "better" else "reference"
+        run = store.start_run(conn, name=name, kind=kind, algorithm=name, digest="", split="dev",
+                              suite_version=SUITE.version, versions={}, info={})
+        for seed, value in by_seed.items():
+            store.add_episode(conn, run, "figure_eight_1", seed, value, metrics)
+        store.finish_run(conn, run, "complete")
+    table = board.standings(conn, SUITE, "dev")
+    scores = {e["name"]: (e["iqm"], e["ci"], e["p_vs_none"]) for e in table["entries"]}
+    assert [e["name"] for e in table["entries"]] == ["expert", "better", "none"]
+    assert scores["better"] == (0.5, (0.5, 0.5), 1.0) and scores["none"][:2] == (0.0, (0.0, 0.0))
+    assert table["note"].endswith("better 1")
+
+
 def test_composite_by_hand():
     m = {"mean_speed_kmh": 30.0, "crashes": 2, "ttr_s": 40.0, "nsr": 1, "unrecovered": 1}
     assert composite(m) == pytest.approx(30 - 10 - 2 + 5)
