@@ -228,7 +228,7 @@ def test_bootstrap_against_known_answers():
     assert lo == pytest.approx(sample.mean() - half, abs=0.05) and hi == pytest.approx(sample.mean() + half, abs=0.05)
     assert iqm(np.arange(8.0)) == pytest.approx(np.mean([2, 3, 4, 5]))
     assert probability_of_improvement({"s": {1: 2.0, 2: 3.0}}, {"s": {1: 1.0, 2: 3.0}}) == pytest.approx((1 + 0.5) / 2)
-    # paired by seed: x loses on every seed, though its values exceed most of y's
+    # paired by seed: x loses on both seeds (unpaired, its 9 would beat y's 6 and score 1/4)
     assert probability_of_improvement({"s": {1: 5.0, 2: 9.0}}, {"s": {1: 6.0, 2: 10.0}}) == 0.0
 
 
