@@ -39,6 +39,11 @@ def test_wheel_contains_the_configs(tmp_path):
     assert "leaderboard/baselines/ppo-attn/grid.pt2" in names and "leaderboard/baselines/ppo/submission.toml" in names
     assert "leaderboard/examples/heuristic/heuristic_policy.py" in names
     assert "leaderboard/baselines/expert/expert_policy.py" in names
+    # every package of the source tree ships (an undeclared sub-package imports from a checkout only)
+    for top in ("mixedautonomy_env", "agents", "leaderboard"):
+        for init in (ROOT / top).glob("**/__init__.py"):
+            rel = init.relative_to(ROOT).as_posix()
+            assert rel in names, f"{rel} is not in the wheel: add its package to pyproject's packages"
 
 
 def _canonical(name: str) -> str:
