@@ -80,7 +80,7 @@ def test_shipped_plans_load():
     est = study.Study(paper, Path("unused"), workers=2).estimate()
     assert est["training_runs"] == 22 and est["eval_episodes"] == 3700
     # the target is 6 h on the 2 cores; with the rates measured in the plan's own runs the
-    # estimate is ~9.3 h (configs/study/paper.toml says what bounds it), so only its parts are checked
+    # estimate is ~9.0 h (configs/study/paper.toml says what bounds it), so only its parts are checked
     assert est["total_cpu_s"] == pytest.approx(est["train_cpu_s"] + est["eval_cpu_s"])
     assert est["train_cpu_s"] > est["eval_cpu_s"] > 0
 
