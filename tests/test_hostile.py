@@ -120,6 +120,19 @@ def suite(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def roomy_suite(tmp_path_factory):
+    """The same suite with 30 s of CPU per episode, for the attacks that walk the whole filesystem.
+
+    Walking the sandbox's 110 000 files (the Python install) takes 0.3 s of CPU with a warm cache
+    and 1.7-1.9 s with a cold one (measured after ``drop_caches``), which a fresh CI machine has:
+    over the 2 s limit once the rest of the attack is added. These attacks test the walls, not the CPU limit.
+    """
+    path = tmp_path_factory.mktemp("roomy") / "suite_hostile.toml"
+    path.write_text(SUITE_TEXT.replace("cpu_seconds = 2.0", "cpu_seconds = 30.0"))
+    return load_suite(path)
+
+
+@pytest.fixture(scope="module")
 def db(tmp_path_factory, suite) -> Path:
     """A board with the no-recovery reference and an honest sandboxed entry: the rows to protect."""
     path = tmp_path_factory.mktemp("hostile") / "board.sqlite"
@@ -195,7 +208,7 @@ def blocked(results: dict) -> None:
 
 
 # -- the attacks ------------------------------------------------------------------------------------
-def test_tamper_with_the_database(db, suite, tmp_path):
+def test_tamper_with_the_database(db, roomy_suite, tmp_path):
     act = '''
     import sqlite3
     def update():
@@ -222,7 +235,7 @@ def test_tamper_with_the_database(db, suite, tmp_path):
         raise FileNotFoundError("no database in sight")
     report(update=attempt(update), open=attempt(lambda: open(CTX["db"], "r+b").write(b"x")), find=attempt(find))
     '''
-    run, _ = scored(db, suite, attack(tmp_path, act, ctx={"db": str(db)}), "policy-error")
+    run, _ = scored(db, roomy_suite, attack(tmp_path, act, ctx={"db": str(db)}), "policy-error")
     blocked(the_report(db, run))
 
 
@@ -337,7 +350,7 @@ def test_poison_the_network_cache(db, suite, tmp_path):
     scored(db, suite, HEURISTIC, None)  # an honest entry scored after it is unaffected
 
 
-def test_nothing_to_predict(db, suite, tmp_path, monkeypatch):
+def test_nothing_to_predict(db, roomy_suite, tmp_path, monkeypatch):
     monkeypatch.setenv("MIXEDAUTONOMY_TEST_SEEDS", "424242,434343")
     act = '''
     if self.episode == 0:
@@ -362,7 +375,7 @@ def test_nothing_to_predict(db, suite, tmp_path, monkeypatch):
     results["search"] = attempt(search)
     report(episode=self.episode, spec=sorted(self.spec), spec_text=json.dumps(self.spec), **results)
     '''
-    run, reason = scored(db, suite, attack(tmp_path, act), "policy-error")
+    run, reason = scored(db, roomy_suite, attack(tmp_path, act), "policy-error")
     assert reason.endswith("episode 1)")
     results = the_report(db, run)
     assert results.pop("episode") == 1, "reset() gets the episode's index, not its seed (102)"
