@@ -124,7 +124,7 @@ def roomy_suite(tmp_path_factory):
     """The same suite with 30 s of CPU per episode, for the attacks that walk the whole filesystem.
 
     Walking the sandbox's 110 000 files (the Python install) takes 0.3 s of CPU with a warm cache
-    and 1.7-1.9 s with a cold one (measured after ``drop_caches``), which a fresh CI machine has:
+    and 1.6-1.75 s with a cold one (measured after ``drop_caches``), which a fresh CI machine has:
     over the 2 s limit once the rest of the attack is added. These attacks test the walls, not the CPU limit.
     """
     path = tmp_path_factory.mktemp("roomy") / "suite_hostile.toml"
