@@ -132,7 +132,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._use_twin = cfg.recovery.reference == "twin" or cfg.reward.twin_gap_weight > 0
         self._twin_config = dataclasses.replace(cfg, faults=())  # the twin's part of the cache key
         self._twins: dict[tuple[ScenarioConfig, int], Twin] = {}  # (config without faults, SUMO seed) -> twin
-        self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class))
+        self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class), closed=not spec.entries)
         self._detectors: FaultDetectors | None = None
         self._lights_held = False  # lights held by the agents (light_action "switch"), else on their programme
         self._mean_speed = 0.0
@@ -174,6 +174,7 @@ class MixedAutonomyEnv(ParallelEnv):
             part.reset()
         self._slot_cavs = None
         self._recovery.reset(twin)
+        self._metrics.reset(twin)
         self._injectors.reset(np.random.default_rng(fault_seed))
         self.fault_log = []
         self._lights_held = self._actions == "always" and not self._programme
@@ -505,10 +506,10 @@ class MixedAutonomyEnv(ParallelEnv):
         self._sim.start(self.sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
                         (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed,
                         self._car_following, False)  # the twin needs no emission totals
-        departed, speed, arrivals = self._sim.run_nominal(cfg.warmup_steps, cfg.horizon, cfg.sims_per_step)
+        departed, speed, arrivals, count = self._sim.run_nominal(cfg.warmup_steps, cfg.horizon, cfg.sims_per_step)
         self._check_inserted(departed)
-        speed.flags.writeable = arrivals.flags.writeable = False
-        twin = Twin(speed, arrivals)
+        speed.flags.writeable = arrivals.flags.writeable = count.flags.writeable = False
+        twin = Twin(speed, arrivals, count)
         if len(self._twins) >= TWIN_CACHE:
             del self._twins[next(iter(self._twins))]  # the oldest
         self._twins[key] = twin

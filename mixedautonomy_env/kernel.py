@@ -449,24 +449,26 @@ class Kernel:
             return self._lean_snapshot(tuple(departed), tuple(arrived), tuple(collisions), tuple(removed))
         return self._snapshot(tuple(departed), tuple(arrived), tuple(collisions), tuple(removed))
 
-    def run_nominal(self, warmup: int, horizon: int, substeps: int) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    def run_nominal(self, warmup: int, horizon: int, substeps: int
+                    ) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.ndarray]:
         """A whole nominal episode after :meth:`start` (no commands, no faults), in one call: one
         insertion step, ``warmup`` then ``horizon`` env steps of ``substeps`` SUMO steps. Returns the
-        vehicles inserted by the first step, the network mean speed after each of the ``horizon``
-        steps (m/s; the previous value while the network is empty) and the arrivals per step. The
-        same SUMO steps and departure/crash handling as :meth:`step`, with lean snapshots."""
+        vehicles inserted by the first step and, per ``horizon`` step, the network mean speed after it
+        (m/s; the previous value while the network is empty), the arrivals in it and the vehicles in the
+        network after it. The same SUMO steps and departure/crash handling as :meth:`step`, with lean
+        snapshots."""
         first = self.step(StepRequest(substeps=1, lean=True))
         snap = first
         for _ in range(warmup):
             snap = self.step(StepRequest(substeps=substeps, lean=True))
         mean = float(snap.speed.mean()) if len(snap.speed) else 0.0
-        speed, arrivals = np.empty(horizon), np.empty(horizon, np.int64)
+        speed, arrivals, count = np.empty(horizon), np.empty(horizon, np.int64), np.empty(horizon, np.int64)
         for k in range(horizon):
             snap = self.step(StepRequest(substeps=substeps, lean=True))
             if len(snap.speed):
                 mean = float(snap.speed.mean())
-            speed[k], arrivals[k] = mean, len(snap.arrived)
-        return first.departed, speed, arrivals
+            speed[k], arrivals[k], count[k] = mean, len(snap.arrived), len(snap.speed)
+        return first.departed, speed, arrivals, count
 
     def _lean_snapshot(self, departed, arrived, collisions, removed) -> Snapshot:
         """A snapshot with the vehicles' ids and speeds and the step's events; no CAV, light or slow

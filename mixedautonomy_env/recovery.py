@@ -54,12 +54,15 @@ class Twin:
 
     Per env step of the episode (warm-up excluded; index k is the step that ends at (k + 1) x
     step_length s): ``speed``, the network mean speed in m/s as the env computes it (mean over the
-    vehicles in the network, the previous value while it is empty), and ``arrivals``, the vehicles
-    that left the network in that step (outflow over any window = 3600 x arrivals / window s).
+    vehicles in the network, the previous value while it is empty), ``arrivals``, the vehicles
+    that left the network in that step (outflow over any window = 3600 x arrivals / window s), and
+    ``count``, the vehicles in the network after it (None: not recorded, e.g. a hand-built twin;
+    the delay metrics then have no value).
     """
 
     speed: np.ndarray  # m/s, float64, one per env step
     arrivals: np.ndarray  # int64, one per env step
+    count: np.ndarray | None = None  # int64, one per env step
 
     def mean_speed(self, k: int, n: int) -> float:
         """Mean of ``speed`` over the ``n`` steps ending at step ``k`` (fewer at the episode start)."""
