@@ -5,7 +5,11 @@ the episode's random generator: whether it happens (``probability``), when (``st
 draw from ``start_window``) and, when it starts, which vehicle or light it hits (``target``).
 :meth:`Injectors.plan` turns active faults into simulation commands for the next step:
 
-* ``stall``: the vehicle is commanded to speed 0 in its lane, then released;
+* ``stall``: a breakdown, modelled as SUMO models one - a stop on the vehicle's lane where it comes
+  to rest braking at ``decel`` m/s^2, held until ``duration`` s after the start, then resumed. Traffic
+  behind sees a stopped vehicle: SUMO's lane changers move out of its lane on multi-lane roads, and
+  the scenario's ``sumo.time_to_teleport`` (-1, off, in every family) means no vehicle is ever
+  teleported past it. Only a vehicle whose stopping point lies on its current lane is picked;
 * ``hard_brake``: the vehicle brakes at ``decel`` m/s^2 to a standstill and stands until
   ``duration`` s after the start;
 * ``aggressive_driver``: a human drives at ``speed_factor`` x the speed limit with SUMO's safety
@@ -30,7 +34,17 @@ import numpy as np
 
 from mixedautonomy_env.config import FaultSpec, ScenarioConfig
 from mixedautonomy_env.demand import _flows, episode_seconds, initial_vehicles
-from mixedautonomy_env.kernel import AddVehicle, BrakeTo, Command, HoldSignal, SetSpeed, SetSpeedMode, Snapshot
+from mixedautonomy_env.kernel import (
+    AddVehicle,
+    BrakeTo,
+    Command,
+    HoldSignal,
+    ResumeVehicle,
+    SetSpeed,
+    SetSpeedMode,
+    Snapshot,
+    StopVehicle,
+)
 from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec, build_spec
 
 VEHICLE_FAULTS = ("stall", "hard_brake", "aggressive_driver")
@@ -132,13 +146,15 @@ class Injectors:
         a = _Active(spec, t, t + spec.duration)
         kind = spec.kind
         if kind in VEHICLE_FAULTS:
-            vid = self._pick_vehicle(spec.target if kind != "aggressive_driver" else "human", snap, sim)
+            stops = kind == "stall"
+            fits = (lambda vid: sim.stop_distance(vid, spec.decel) is not None) if stops else None
+            vid = self._pick_vehicle(spec.target if kind != "aggressive_driver" else "human", snap, sim, fits)
             if vid is None:
                 return None  # no suitable vehicle now: the fault does not happen
             a.target = vid
-            if kind == "stall":
-                out.calls.append(SetSpeed(vid, 0.0))
-                a.restore = [SetSpeed(vid, -1.0)]
+            if stops:
+                out.calls.append(StopVehicle(vid, sim.stop_distance(vid, spec.decel), spec.duration))
+                a.restore = [ResumeVehicle(vid)]
             elif kind == "hard_brake":  # brake at `decel` to a standstill, stand until the end
                 v = float(snap.speed[snap.ids.index(vid)])
                 out.calls.append(BrakeTo(vid, 0.0, max(v / spec.decel, self._step)))
@@ -185,7 +201,9 @@ class Injectors:
             out.released.add(a.light)
         self.log.append(Injection(a.spec.kind, a.start, t, a.target, "left the network" if gone else "end"))
 
-    def _pick_vehicle(self, rule: str, snap: Snapshot, sim) -> str | None:
+    def _pick_vehicle(self, rule: str, snap: Snapshot, sim, fits=None) -> str | None:
+        """A random vehicle of ``rule`` on an ordinary, non-exit road (and for which ``fits(vid)``
+        holds, when given), or None."""
         cavs = set(snap.cav_ids)
         if rule == "any":
             pool = list(snap.ids)
@@ -198,7 +216,7 @@ class Injectors:
         order = self._rng.permutation(len(pool)) if pool else []
         for i in order:  # the first one on an ordinary, non-exit road
             road = sim.road(pool[i])
-            if road and not road.startswith(":") and road not in self._exits:
+            if road and not road.startswith(":") and road not in self._exits and (fits is None or fits(pool[i])):
                 return pool[i]
         return None
 

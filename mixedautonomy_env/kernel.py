@@ -175,7 +175,26 @@ class AddVehicle:
     speed: float
 
 
-Command = SetSpeed | BrakeTo | SetSpeedMode | HoldSignal | AddVehicle  # what fault injection may ask
+@dataclass(frozen=True)
+class StopVehicle:
+    """Stop a vehicle as SUMO models a breakdown: a stop on its lane, ``distance`` m ahead (where it
+    comes to rest braking at the fault's deceleration; see :meth:`Kernel.stop_distance`), lasting at
+    most ``duration`` s once reached. A stopped vehicle is an obstacle SUMO's lane changers avoid, and it
+    is never teleported."""
+
+    vehicle: str
+    distance: float
+    duration: float
+
+
+@dataclass(frozen=True)
+class ResumeVehicle:
+    """End a :class:`StopVehicle`: resume the vehicle if it stands at the stop, else drop the stop."""
+
+    vehicle: str
+
+
+Command = SetSpeed | BrakeTo | SetSpeedMode | HoldSignal | AddVehicle | StopVehicle | ResumeVehicle
 
 
 @dataclass
@@ -629,6 +648,14 @@ class Kernel:
                     self._k.trafficlight.setRedYellowGreenState(tl, state)
                 case AddVehicle(vid, route, vtype, lane, speed):
                     veh.add(vid, route, vtype, "now", lane, "base", f"{speed:g}")
+                case StopVehicle(vid, distance, duration):
+                    pos = veh.getLanePosition(vid) + distance
+                    veh.setStop(vid, veh.getRoadID(vid), pos, veh.getLaneIndex(vid), duration)
+                case ResumeVehicle(vid):
+                    if veh.isStopped(vid):
+                        veh.resume(vid)
+                    elif veh.getStops(vid):
+                        veh.replaceStop(vid, 0, "")
                 case _:
                     raise TypeError(f"not a kernel command: {c!r}")
 
@@ -644,6 +671,16 @@ class Kernel:
     def allowed_speed(self, vid: str) -> float:
         """The vehicle's allowed speed on its lane (m/s)."""
         return self._k.vehicle.getAllowedSpeed(vid)
+
+    def stop_distance(self, vid: str, decel: float) -> float | None:
+        """How far ahead (m) the vehicle comes to rest braking at ``decel`` m/s^2 from its speed (plus
+        half a metre), or None when that point is not on its current lane (a :class:`StopVehicle`
+        must lie on the lane the vehicle drives on)."""
+        veh = self._k.vehicle
+        v = veh.getSpeed(vid)
+        distance = v * v / (2.0 * decel) + 0.5
+        room = self._k.lane.getLength(veh.getLaneID(vid)) - veh.getLanePosition(vid) - 0.1
+        return distance if distance <= room else None
 
     def _add_noise(self, sigma: float) -> None:
         ids = self._ids()

@@ -41,6 +41,7 @@ class Simulation(Protocol):
     def vehicle_type(self, vid: str) -> str: ...
     def road(self, vid: str) -> str: ...
     def allowed_speed(self, vid: str) -> float: ...
+    def stop_distance(self, vid: str, decel: float) -> float | None: ...
     def close(self) -> None: ...
 
 
@@ -146,6 +147,9 @@ class WorkerSimulation:
 
     def allowed_speed(self, vid: str) -> float:
         return self._rpc("allowed_speed", vid)
+
+    def stop_distance(self, vid: str, decel: float) -> float | None:
+        return self._rpc("stop_distance", vid, decel)
 
     def close(self) -> None:
         if self._proc.poll() is None:

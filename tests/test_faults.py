@@ -256,3 +256,28 @@ def test_emissions_off_leaves_the_trajectory_and_gives_no_co2(make_env):
     assert on["co2_g_per_km"] > 0 and off["co2_g_per_km"] is None and off["fuel_ml_per_km"] is None
     assert {k: v for k, v in on.items() if k not in ("co2_g_per_km", "fuel_ml_per_km")} == \
         {k: v for k, v in off.items() if k not in ("co2_g_per_km", "fuel_ml_per_km")}
+
+
+def test_a_stall_is_a_sumo_stop_that_traffic_passes_and_nothing_teleports(make_env):
+    env = make_env("bottleneck_1", horizon=200, faults=[{"kind": "stall", "start": 30.0, "duration": 40.0,
+                                                        "target": "human"}], control={"actions": "never"})
+    env.reset(seed=4)
+    sim, dt = env.simulation, env.config.step_length
+    stopped, lanes, teleports, passed = [], set(), 0, 0
+    while env.agents:
+        env.step({})
+        t = env.episode_step * dt
+        teleports += sim.call("simulation", "getStartingTeleportNumber")
+        log = [i for i in env.injection_log if i.kind == "stall"]
+        if log and log[0].target in env.snapshot.ids:
+            vid = log[0].target
+            stopped.append((t, sim.call("vehicle", "isStopped", vid)))
+            if 40.0 <= t < 69.0:
+                lanes.add(sim.call("vehicle", "getLaneID", vid))
+                passed += len(env.snapshot.arrived)
+    assert teleports == 0
+    during = [s for t, s in stopped if 40.0 <= t < 69.0]
+    assert during and all(during), "a stalled vehicle stands at a SUMO stop (not a setSpeed hold)"
+    assert len(lanes) == 1, "in its lane"
+    assert not any(s for t, s in stopped if t >= 71.0), "and is resumed when the fault ends"
+    assert passed > 5, "traffic behind it moves to the other lanes and goes on leaving the network"
