@@ -3,7 +3,16 @@
 Each record is one episode: ``{"scenario": ..., "seed": ..., <metric>: value, ...}`` (what
 ``pz-eval`` writes). Episodes pair up by (scenario, seed). For every metric this gives both means,
 the percentage change (new - ref) / |ref| x 100 and a paired t-test (scipy), plus the paper's
-throughput improvement (eq. 13, on outflow) and flow equity (eq. 15, on inflow). Usage::
+throughput improvement (eq. 13, on outflow) and flow equity (eq. 15, on inflow).
+
+When both files carry ``fault_delay_vh`` (vehicle-hours lost against the fault-free twin; suite v5)
+it also gives the recovered share of NEW against REF, the leaderboard's rule with REF in the place
+of the no-recovery reference (``leaderboard.stats``, numpy only, installed with the package):
+per (scenario, seed) ``1 - fault_delay_vh(new) / fault_delay_vh(ref)``, counted where REF's
+``fault_delay_vh`` is at least 1% of its ``twin_vehicle_hours``; the IQM with a stratified-bootstrap
+95% interval, P(new > ref) paired per seed, the counted and left-out seeds, and the mean
+``fault_delay_vh`` and ``nominal_gain_vh`` of both. It means "share recovered" when REF is the
+no-recovery run. Usage::
 
     python -m agents.compare NEW.jsonl REF.jsonl [--scenario ID ...]
 """
@@ -17,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from leaderboard.stats import MIN_COST, Episodes, mean_metric, summarise
 from mixedautonomy_env.metrics import METRICS
 
 
@@ -96,6 +106,48 @@ def format_table(result: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def _episodes(records: list[dict]) -> Episodes:
+    """Records as scenario -> seed -> record (records without a scenario or seed are skipped)."""
+    out: Episodes = {}
+    for r in records:
+        if r.get("scenario") is not None and r.get("seed") is not None:
+            out.setdefault(str(r["scenario"]), {})[r["seed"]] = r
+    return out
+
+
+def _has_delay(records: list[dict]) -> bool:
+    return any(r.get("fault_delay_vh") is not None for r in records)
+
+
+def recovered(new: list[dict], ref: list[dict], reps: int = 2000, seed: int = 0) -> dict | None:
+    """The recovered share of ``new`` against ``ref`` (leaderboard.stats.summarise with ``ref`` as
+    the zero), or None when either file carries no ``fault_delay_vh``. Keys: ``iqm``, ``ci``,
+    ``p_vs_ref``, ``counted``, ``left_out`` (by reason), ``crashes`` and ``crash_diff`` (new - ref),
+    and ``new`` / ``ref`` mean ``fault_delay_vh`` and ``nominal_gain_vh`` (vehicle-hours)."""
+    if not (_has_delay(new) and _has_delay(ref)):
+        return None
+    a, b = _episodes(new), _episodes(ref)
+    s = summarise(a, b, reps=reps, seed=seed)
+    return {"iqm": s["iqm"], "ci": s["ci"], "p_vs_ref": s["p_vs_none"], "counted": s["counted"],
+            "left_out": s["left_out"], "crashes": s["crashes"], "crash_diff": s["crash_diff"],
+            **{side: {k: mean_metric(eps, k) for k in ("fault_delay_vh", "nominal_gain_vh")}
+               for side, eps in (("new", a), ("ref", b))}}
+
+
+def format_recovered(r: dict) -> str:
+    """Plain text of :func:`recovered`'s result."""
+    lo, hi = r["ci"]
+    why = ", ".join(f"{n} {k}" for k, n in r["left_out"].items() if n)
+    return "\n".join([
+        f"recovered share of new against ref (1 - fault_delay_vh new / ref; a seed counts where ref's delay is "
+        f">= {MIN_COST:.0%} of its twin's vehicle-hours):",
+        f"  IQM {r['iqm']:.3f} [{lo:.3f}, {hi:.3f}] (95% stratified bootstrap)   P(new > ref) {r['p_vs_ref']:.3f}   "
+        f"seeds counted {r['counted']}, left out {sum(r['left_out'].values())}" + (f" ({why})" if why else ""),
+        f"  fault_delay_vh new {r['new']['fault_delay_vh']:.4g} ref {r['ref']['fault_delay_vh']:.4g}   "
+        f"nominal_gain_vh new {r['new']['nominal_gain_vh']:.4g} ref {r['ref']['nominal_gain_vh']:.4g}   "
+        f"crashes new - ref {r['crash_diff']:+.3f} per episode (counted seeds)"])
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Compare per-episode metric records of two systems.")
     parser.add_argument("new", help="JSON-lines records of the system under test")
@@ -106,6 +158,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.scenario:
         new, ref = ([r for r in rs if r.get("scenario") in args.scenario] for rs in (new, ref))
     print(format_table(compare(new, ref)))
+    share = recovered(new, ref)
+    if share is not None:
+        print(format_recovered(share))
 
 
 if __name__ == "__main__":

@@ -1,19 +1,32 @@
-"""Scores and statistics: the composite, normalisation against frozen references, IQM, stratified
-bootstrap confidence intervals and probability of improvement (in numpy, after rliable).
+"""Scores and statistics of suite v5: the recovered share, its IQM with stratified-bootstrap
+confidence intervals and the probability of improvement (in numpy, after rliable).
 
-Composite per episode (higher is better), from the env's metrics::
+**The recovered share.** Every episode has a fault-free twin (same seed and demand); the env's
+``fault_delay_vh`` is the vehicle-hours its traffic lost against that twin (only the shortfall below
+the twin counts, >= 0). Per (scenario, seed)::
 
-    composite = mean_speed_kmh - 5 * crashes - 0.05 * ttr_s + 10 * recovery_rate
+    recovered = 1 - fault_delay_vh(system) / fault_delay_vh(none)
 
-with ``ttr_s`` the mean time to recovery (0 when no window closed) and ``recovery_rate`` =
-nsr / (nsr + unrecovered) (1 when no fault window opened). Normalised per episode against the
-no-recovery reference's episode on the same (scenario, seed), on a per-scenario scale set by the
-expert reference: ``(composite - none[seed]) / |mean(expert) - mean(none)|``. Every entry runs the
-same (scenario, seed) list, so the seed's own difficulty cancels: the no-recovery reference scores
-exactly 0 on every episode and the expert +1 on average (or -1 on a scenario where it does worse
-than no recovery: higher is always better) - a fixed scale that retraining the learned references
-does not move; where the two references lie within one point of each other the denominator is one
-point. Probability of improvement pairs episodes the same way.
+with ``none`` the no-recovery reference's episode on the same scenario and seed: 1 = the fault cost
+nothing, 0 = no recovery, < 0 = worse than no recovery. The no-recovery reference scores exactly 0
+on every counted seed. Vehicle-hours gained over the twin (``nominal_gain_vh``) never count.
+
+**Counted seeds.** A seed counts only where none's ``fault_delay_vh`` is at least ``MIN_COST`` =
+0.01 x none's ``twin_vehicle_hours``: where the faults cost under 1% of the twin's vehicle-hours
+there is nothing to recover, and the tiny denominator would blow the ratio up. Seeds where either
+episode's ``fault_delay_vh`` (or none's ``twin_vehicle_hours``) is None - no twin - and seeds none
+lacks are left out; :func:`left_out` counts them by reason.
+
+**Aggregates** (:func:`summarise`): the IQM over all counted (scenario, seed) values with a
+stratified-bootstrap 95% interval (seeds resampled within each scenario), and P(> none), the
+probability of improvement paired per seed (share > 0; ties, share = 0, count half) averaged over
+scenarios. No expert normalisation, no floor. **Crashes** are reported beside the share, never
+folded in: the entry's mean crashes per episode (all its episodes) and its paired difference from
+none (entry - none, mean over the counted seeds), so a controller that wins delay back by crashing
+shows.
+
+:func:`composite` is the suite-v4 per-episode composite (mean speed, crashes, TTR, recovery rate),
+still stored in the episode table as a raw column; it ranks nothing.
 """
 
 from __future__ import annotations
@@ -24,10 +37,19 @@ from collections.abc import Callable
 import numpy as np
 
 CRASH_WEIGHT, TTR_WEIGHT, RECOVERY_WEIGHT = 5.0, 0.05, 10.0
+MIN_COST = 0.01  # none's fault_delay_vh must be at least this share of its twin_vehicle_hours
+
+Seeded = dict[str, dict[int, float]]  # scenario -> seed -> value
+Episodes = dict[str, dict[int, dict]]  # scenario -> seed -> the episode's metrics dict
 
 
 def composite(metrics: dict) -> float:
-    """The documented composite of one episode's metrics (see the module docstring)."""
+    """The suite-v4 composite of one episode's metrics (a raw column; ranks nothing since v5)::
+
+        composite = mean_speed_kmh - 5 * crashes - 0.05 * ttr_s + 10 * recovery_rate
+
+    with ``ttr_s`` the mean time to recovery (0 when no window closed) and ``recovery_rate`` =
+    nsr / (nsr + unrecovered) (1 when no fault window opened)."""
     ttr = metrics.get("ttr_s")
     ttr = 0.0 if ttr is None or (isinstance(ttr, float) and math.isnan(ttr)) else float(ttr)
     windows = metrics["nsr"] + metrics["unrecovered"]
@@ -36,21 +58,98 @@ def composite(metrics: dict) -> float:
                  + RECOVERY_WEIGHT * rate)
 
 
-Seeded = dict[str, dict[int, float]]  # scenario -> seed -> composite
+def _number(value: object) -> float | None:
+    """``value`` as a finite float; None for None, NaN, infinities and non-numbers."""
+    if value is None or isinstance(value, bool):
+        return None
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
 
 
-def normalise(scores: Seeded, none: Seeded, expert: Seeded) -> dict[str, np.ndarray]:
-    """Per scenario, one value per seed that ``none`` also has: (score - none[seed]) / span, with
-    span = |mean(expert) - mean(none)| and at least one point. Scenarios that either reference lacks
-    are left out; so are seeds without a no-recovery episode."""
-    out = {}
-    for sid, by_seed in scores.items():
-        if sid not in none or sid not in expert:
-            continue
-        span = max(abs(np.mean(list(expert[sid].values())) - np.mean(list(none[sid].values()))), 1.0)
-        seeds = sorted(set(by_seed) & set(none[sid]))
-        out[sid] = np.array([(by_seed[s] - none[sid][s]) / span for s in seeds], float)
+def seed_status(episode: dict, reference: dict | None) -> str:
+    """Whether one (scenario, seed) counts towards the recovered share, given the system's and
+    none's episode metrics there: ``"counted"``, ``"no-reference"`` (none has no episode there),
+    ``"no-twin"`` (either ``fault_delay_vh``, or none's ``twin_vehicle_hours``, is None or the
+    twin's is not positive) or ``"small"`` (none's ``fault_delay_vh`` < MIN_COST x its
+    ``twin_vehicle_hours``: the faults cost under 1% there)."""
+    if reference is None:
+        return "no-reference"
+    delay, ref_delay = _number(episode.get("fault_delay_vh")), _number(reference.get("fault_delay_vh"))
+    twin = _number(reference.get("twin_vehicle_hours"))
+    if delay is None or ref_delay is None or twin is None or twin <= 0:
+        return "no-twin"
+    return "counted" if ref_delay >= MIN_COST * twin else "small"
+
+
+def recovered_by_seed(system: Episodes, none: Episodes) -> Seeded:
+    """scenario -> counted seed -> recovered share ``1 - fault_delay_vh(system) / fault_delay_vh(none)``
+    (dimensionless; 1 = the fault cost nothing, 0 = no recovery). Seeds that do not count (see
+    :func:`seed_status`) and scenarios without a counted seed are left out."""
+    out: Seeded = {}
+    for sid, by_seed in system.items():
+        ref = none.get(sid, {})
+        shares = {seed: 1.0 - float(ep["fault_delay_vh"]) / float(ref[seed]["fault_delay_vh"])
+                  for seed, ep in sorted(by_seed.items()) if seed_status(ep, ref.get(seed)) == "counted"}
+        if shares:
+            out[sid] = shares
     return out
+
+
+def recovered_share(system: Episodes, none: Episodes) -> dict[str, np.ndarray]:
+    """Per scenario, the recovered shares of its counted seeds in seed order (the bootstrap's tasks)."""
+    return {sid: np.array(list(v.values()), float) for sid, v in recovered_by_seed(system, none).items()}
+
+
+def left_out(system: Episodes, none: Episodes) -> dict[str, int]:
+    """How many of ``system``'s episodes do not count, by reason: ``{"small": n, "no-twin": n,
+    "no-reference": n}`` (see :func:`seed_status`; zeros included)."""
+    counts = {"small": 0, "no-twin": 0, "no-reference": 0}
+    for sid, by_seed in system.items():
+        for seed, ep in by_seed.items():
+            status = seed_status(ep, none.get(sid, {}).get(seed))
+            if status != "counted":
+                counts[status] += 1
+    return counts
+
+
+def crash_difference(system: Episodes, none: Episodes) -> float:
+    """Mean over the counted seeds of crashes(system) - crashes(none), in crashes per episode
+    (pairs where either count is missing are skipped); NaN without such a pair."""
+    diffs = []
+    for sid, shares in recovered_by_seed(system, none).items():
+        for seed in shares:
+            a, b = _number(system[sid][seed].get("crashes")), _number(none[sid][seed].get("crashes"))
+            if a is not None and b is not None:
+                diffs.append(a - b)
+    return float(np.mean(diffs)) if diffs else math.nan
+
+
+def mean_metric(episodes: Episodes, key: str) -> float:
+    """The mean of ``key`` over the episodes that give it (None and NaN skipped); NaN if none do."""
+    values = [x for by_seed in episodes.values() for ep in by_seed.values() if (x := _number(ep.get(key))) is not None]
+    return float(np.mean(values)) if values else math.nan
+
+
+def summarise(system: Episodes, none: Episodes, reps: int = 2000, seed: int = 0) -> dict:
+    """An entry's v5 figures against the no-recovery reference ``none``: ``iqm`` and ``ci`` (low,
+    high: stratified bootstrap, 95%, ``reps`` resamples, rng ``seed``) of the recovered share;
+    ``p_vs_none`` (paired per seed, ties half, averaged over scenarios); ``counted`` seeds and
+    ``left_out`` (by reason); ``per_scenario`` mean share; ``crashes`` (mean per episode, all the
+    entry's episodes) and ``crash_diff`` (entry - none over the counted seeds); the means of
+    ``fault_delay_vh`` and ``nominal_gain_vh`` (vehicle-hours, episodes that give them)."""
+    by_seed = recovered_by_seed(system, none)
+    tasks = {sid: np.array(list(v.values()), float) for sid, v in by_seed.items()}
+    point, lo, hi = stratified_bootstrap(tasks, iqm, reps=reps, seed=seed)
+    zeros = {sid: dict.fromkeys(v, 0.0) for sid, v in by_seed.items()}  # none's own share on those seeds
+    return {"iqm": point, "ci": (lo, hi), "p_vs_none": probability_of_improvement(by_seed, zeros),
+            "counted": sum(len(v) for v in by_seed.values()), "left_out": left_out(system, none),
+            "per_scenario": {sid: float(v.mean()) for sid, v in tasks.items()},
+            "crashes": mean_metric(system, "crashes"), "crash_diff": crash_difference(system, none),
+            "fault_delay_vh": mean_metric(system, "fault_delay_vh"),
+            "nominal_gain_vh": mean_metric(system, "nominal_gain_vh")}
 
 
 def iqm(values: np.ndarray) -> float:

@@ -211,8 +211,9 @@ class FaultSpec:
     ``target``: which vehicle or light - "any", "human", "cav", a vehicle id, "any_light" or
     "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route).
     ``probability``: chance that the fault happens in an episode (drawn from the episode seed).
-    Kind parameters: ``decel`` (hard_brake and stall: the braking to a standstill, m/s^2), ``speed_factor`` (aggressive_driver: commanded
-    speed / lane limit), ``multiplier`` (demand_surge, at most :data:`MAX_SURGE_MULTIPLIER`),
+    Kind parameters: ``decel`` (hard_brake and stall: the braking to a standstill, m/s^2),
+    ``speed_factor`` (aggressive_driver: commanded speed / lane limit), ``multiplier`` (demand_surge,
+    at most :data:`MAX_SURGE_MULTIPLIER`),
     ``sigma`` (sensor_noise, m/s^2, at most :data:`MAX_NOISE_SIGMA`).
     A target that can match nothing in the scenario is a ConfigError (the legitimate targets per kind are
     listed in :func:`mixedautonomy_env.faults.target_problem`); a fault whose earliest start is after the

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from agents.compare import compare, format_table, load_records, main
+from agents.compare import compare, format_table, load_records, main, recovered
 
 
 def records(values: dict[str, list[float]], scenario: str = "merge_0") -> list[dict]:
@@ -53,3 +53,46 @@ def test_cli_reads_json_lines(tmp_path, capsys):
     (tmp_path / "bad.jsonl").write_text("{not json}\n")
     with pytest.raises(ValueError, match="bad.jsonl:1"):
         load_records(tmp_path / "bad.jsonl")
+
+
+def _v5(scenario: str, seed: int, delay: float | None, gain: float = 0.0, twin: float = 50.0, crashes: int = 0) -> dict:
+    return {"scenario": scenario, "seed": seed, "fault_delay_vh": delay, "nominal_gain_vh": gain,
+            "twin_vehicle_hours": twin, "crashes": crashes, "mean_speed_kmh": 30.0}
+
+
+def test_recovered_share_of_new_against_ref_from_json_lines(tmp_path, capsys):
+    """Hand-made files: twin 50 veh-h, so a seed counts where ref lost at least 0.5 veh-h."""
+    ref = [_v5("merge_0", 1, 2.0), _v5("merge_0", 2, 1.0, crashes=1), _v5("merge_0", 3, 0.4),
+           _v5("grid_0", 1, 4.0), _v5("grid_0", 2, None), _v5("grid_0", 3, 5.0)]
+    new = [_v5("merge_0", 1, 0.5, gain=0.2), _v5("merge_0", 2, 1.5, crashes=2), _v5("merge_0", 3, 0.0),
+           _v5("grid_0", 1, 1.0, gain=0.6), _v5("grid_0", 2, 1.0), _v5("grid_0", 5, 1.0),
+           _v5("grid_0", 3, 5.0)]
+    a, b = tmp_path / "new.jsonl", tmp_path / "none.jsonl"
+    a.write_text("\n".join(json.dumps(r) for r in new) + "\n")
+    b.write_text("\n".join(json.dumps(r) for r in ref) + "\n")
+    out = recovered(load_records(a), load_records(b), reps=500)
+    # merge_0: 1 - 0.5/2 = 0.75, 1 - 1.5/1 = -0.5 (seed 3: 0.4 < 0.5 left out); grid_0: 1 - 1/4 = 0.75,
+    # 1 - 5/5 = 0 (seed 2: no twin in ref, seed 5: not in ref). Pooled -0.5, 0, 0.75, 0.75: the IQM keeps 0, 0.75
+    assert out["iqm"] == pytest.approx(0.375) and out["counted"] == 4
+    assert out["left_out"] == {"small": 1, "no-twin": 1, "no-reference": 1}
+    assert out["p_vs_ref"] == pytest.approx((1 / 2 + (1 + 0.5) / 2) / 2)  # a tie counts half
+    assert out["ci"][0] <= out["iqm"] <= out["ci"][1]
+    assert out["crash_diff"] == pytest.approx(1 / 4)
+    assert out["new"]["fault_delay_vh"] == pytest.approx(10.0 / 7)
+    assert out["ref"]["fault_delay_vh"] == pytest.approx(12.4 / 5)
+    assert out["new"]["nominal_gain_vh"] == pytest.approx(0.8 / 7) and out["ref"]["nominal_gain_vh"] == 0.0
+    main([str(a), str(b)])
+    text = capsys.readouterr().out
+    assert "recovered share of new against ref" in text and "IQM 0.375" in text
+    assert "P(new > ref) 0.625" in text and "seeds counted 4, left out 3 (1 small, 1 no-twin, 1 no-reference)" in text
+    assert "fault_delay_vh new 1.429 ref 2.48" in text
+
+
+def test_no_recovered_share_without_fault_delay(capsys, tmp_path):
+    old = records({"mean_speed_kmh": [20.0, 21.0]})
+    assert recovered(old, old) is None
+    assert recovered([_v5("merge_0", 0, 1.0)], old) is None, "both files must carry fault_delay_vh"
+    a = tmp_path / "a.jsonl"
+    a.write_text("\n".join(json.dumps(r) for r in old))
+    main([str(a), str(a)])
+    assert "recovered share" not in capsys.readouterr().out

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from leaderboard import board, reasons, scoring, store
-from leaderboard.stats import composite, iqm, normalise, probability_of_improvement, stratified_bootstrap
+from leaderboard.stats import composite, iqm, probability_of_improvement, stratified_bootstrap
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import load_suite, read_test_seeds
 from mixedautonomy_env.config import ConfigError
@@ -85,9 +85,13 @@ def test_valid_exported_and_python_submissions_score_and_rank(db, exported):
     names = [e["name"] for e in table["entries"]]
     assert {"tiny-attn", "heuristic-example", "none", "expert"} <= set(names)
     iqms = [e["iqm"] for e in table["entries"]]
-    assert iqms == sorted(iqms, reverse=True), "ranked by IQM"
+    ranked = [x for x in iqms if not np.isnan(x)]
+    assert iqms[:len(ranked)] == sorted(ranked, reverse=True), "ranked by IQM, entries without a share last"
     none = next(e for e in table["entries"] if e["name"] == "none")
-    assert none["iqm"] == 0.0 and none["ci"] == (0.0, 0.0) and none["p_vs_none"] == pytest.approx(0.5)
+    assert none["counted"] + sum(none["left_out"].values()) == none["episodes"] == 4
+    if none["counted"]:  # seeds where the faults cost at least 1% of the twin's vehicle-hours
+        assert none["iqm"] == 0.0 and none["ci"] == (0.0, 0.0) and none["p_vs_none"] == pytest.approx(0.5)
+        assert none["crash_diff"] == 0.0
 
 
 def test_same_submission_twice_same_numbers(db):
@@ -232,37 +236,50 @@ def test_bootstrap_against_known_answers():
     assert probability_of_improvement({"s": {1: 5.0, 2: 9.0}}, {"s": {1: 6.0, 2: 10.0}}) == 0.0
 
 
-def test_normalisation_pairs_each_episode_with_no_recovery_on_its_seed():
-    none = {"a": {1: 10.0, 2: 30.0, 3: 20.0}, "b": {1: 5.0}}
-    expert = {"a": {1: 14.0, 2: 34.0, 3: 24.0}, "b": {1: 5.2}}
-    entry = {"a": {1: 12.0, 2: 32.0, 3: 18.0}, "b": {1: 6.0}, "c": {1: 1.0}}
-    out = normalise(entry, none, expert)
-    assert set(out) == {"a", "b"}, "a scenario without references is left out"
-    np.testing.assert_allclose(out["a"], [0.5, 0.5, -0.5])  # the seeds' own spread (10..30) cancels; span 4
-    np.testing.assert_allclose(out["b"], [1.0])  # the references lie within one point: the span is one point
-    assert all((v == 0).all() for v in normalise(none, none, expert).values())
-    np.testing.assert_allclose(normalise(expert, none, expert)["a"], [1.0, 1.0, 1.0])
-    assert normalise({"a": {4: 1.0}}, none, expert)["a"].size == 0, "a seed that no recovery lacks is left out"
-
-
-def test_board_ranks_paired_scores_and_names_unpaired_episodes(tmp_path):
-    """A board built from stored episodes: seed-to-seed spread cancels, and an entry's episode that
-    has no no-recovery partner is left out and named in the note."""
+def _stored_board(tmp_path: Path, rows: dict[str, dict[int, dict]]) -> dict:
+    """A board from hand-written episode metrics: name -> seed -> metrics, on figure_eight_1."""
     conn = store.connect(tmp_path / "b.sqlite")
-    metrics = {"crashes": 0, "ttr_s": None, "nsr": 0, "mean_speed_kmh": 0.0}
-    rows = {"none": {1: 10.0, 2: 30.0}, "expert": {1: 12.0, 2: 32.0}, "better": {1: 11.0, 2: 31.0, 3: 99.0}}
     for name, by_seed in rows.items():
-        kind = "submission" if name == "better" else "reference"
+        kind = "reference" if name in ("none", "expert") else "submission"
         run = store.start_run(conn, name=name, kind=kind, algorithm=name, digest="", split="dev",
                               suite_version=SUITE.version, versions={}, info={})
-        for seed, value in by_seed.items():
-            store.add_episode(conn, run, "figure_eight_1", seed, value, metrics)
+        for seed, metrics in by_seed.items():
+            store.add_episode(conn, run, "figure_eight_1", seed, 0.0, metrics)
         store.finish_run(conn, run, "complete")
-    table = board.standings(conn, SUITE, "dev")
-    scores = {e["name"]: (e["iqm"], e["ci"], e["p_vs_none"]) for e in table["entries"]}
-    assert [e["name"] for e in table["entries"]] == ["expert", "better", "none"]
-    assert scores["better"] == (0.5, (0.5, 0.5), 1.0) and scores["none"][:2] == (0.0, (0.0, 0.0))
-    assert table["note"].endswith("better 1")
+    return board.standings(conn, SUITE, "dev")
+
+
+def test_board_ranks_on_the_recovered_share_and_names_left_out_seeds(tmp_path):
+    """Ranked by the IQM of 1 - fault_delay_vh / none's on the same seed (the seeds' own spread, 2 to 4
+    veh-h under none, cancels); the expert is an entry, not the scale; crashes sit beside the share; an
+    entry's seed without a no-recovery partner, and an older database's rows without the v5 keys, are
+    left out and named in the note."""
+    def m(delay, crashes=0):
+        return {"crashes": crashes, "ttr_s": 30.0, "nsr": 1, "mean_speed_kmh": 20.0, "fault_delay_vh": delay,
+                "twin_vehicle_hours": 100.0, "nominal_gain_vh": 0.0}
+
+    old = {"crashes": 0, "ttr_s": None, "nsr": 0, "mean_speed_kmh": 0.0}  # a v4 row: no twin keys
+    table = _stored_board(tmp_path, {
+        "none": {1: m(2.0), 2: m(4.0)}, "expert": {1: m(1.0), 2: m(1.0)},
+        "better": {1: m(1.0, crashes=1), 2: m(3.0), 3: m(0.5)}, "old": {1: old, 2: old}})
+    e = {x["name"]: x for x in table["entries"]}
+    assert [x["name"] for x in table["entries"]] == ["expert", "better", "none", "old"]
+    assert e["expert"]["iqm"] == pytest.approx((0.5 + 0.75) / 2) and e["expert"]["p_vs_none"] == 1.0
+    assert e["better"]["iqm"] == pytest.approx((0.5 + 0.25) / 2) and e["better"]["counted"] == 2
+    assert e["better"]["crashes"] == pytest.approx(1 / 3) and e["better"]["crash_diff"] == pytest.approx(0.5)
+    assert e["better"]["fault_delay_vh"] == pytest.approx(4.5 / 3) and e["better"]["ttr_s"] == 30.0
+    assert (e["none"]["iqm"], e["none"]["ci"], e["none"]["p_vs_none"]) == (0.0, (0.0, 0.0), 0.5)
+    assert np.isnan(e["old"]["iqm"]) and e["old"]["left_out"]["no-twin"] == 2
+    assert "at least 1% of the twin's vehicle-hours" in table["note"]
+    assert "better 1 (1 no no-recovery episode)" in table["note"] and "old 2 (2 no twin)" in table["note"]
+    text = board.text_table(table)
+    assert "recovered IQM" in text and "crashes - none" in text and "+0.50" in text and "2/3" in text
+    assert "P(>expert)" not in text
+
+
+def test_board_without_the_no_recovery_reference_says_so(tmp_path):
+    table = _stored_board(tmp_path, {"expert": {1: {"crashes": 0, "fault_delay_vh": 1.0}}})
+    assert np.isnan(table["entries"][0]["iqm"]) and "not scored yet" in table["note"]
 
 
 def test_composite_by_hand():
