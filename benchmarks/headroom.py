@@ -1,14 +1,20 @@
-"""Headroom: does a recovery controller have anything to gain? none vs expert vs random, paired seeds.
+"""Headroom v5: do the faults cost, and does an expert win the cost back? none vs expert vs random.
 
     python benchmarks/headroom.py [--scenario ID ...] [--seeds 1000-1049] [--workers 2]
-                                  [--out benchmarks/results/headroom.jsonl] [--table FILE.md]
+                                  [--out benchmarks/results/headroom_v5.jsonl] [--table FILE.md]
 
 Every (scenario, controller, seed) episode runs the evaluation protocol (``mixedautonomy_env.protocol``:
 default faults + sensor noise, act-only-on-faults gate; "none" with the gate shut). Episodes are
 appended to ``--out`` as JSON lines as they finish and skipped when already there, so a killed run
-resumes where it stopped. The table gives, per scenario, the family's headline metric (mean speed;
-outflow for the bottleneck) and crashes, each controller's paired difference from none with a 95%
-t-interval and the paired t-test's p-value.
+resumes where it stopped. The table gives, per scenario:
+
+* the fault cost under none: 1 - none / twin of the family's headline metric (mean speed; outflow on
+  the bottleneck), paired per seed against the episode's own fault-free twin, with a 95% t-interval,
+  and the mean ``fault_delay_vh``;
+* per controller, the recovered share of ``fault_delay_vh`` (``leaderboard.stats``: 1 - controller /
+  none per seed, seeds where the faults cost under 1% of the twin's vehicle-hours left out): its IQM
+  with a stratified-bootstrap 95% interval, its mean, and the p-value of a paired t-test of the
+  delay against none's (two-sided); TTR and crashes (difference from none, paired p).
 """
 
 from __future__ import annotations
@@ -71,24 +77,60 @@ def paired(rows: list[dict], scenario: str, controller: str, metric: str) -> tup
     return float(a.mean()), float(d.mean()), float(half), float(p), len(d)
 
 
+def _episodes(rows: list[dict], scenario: str, controller: str) -> dict[str, dict[int, dict]]:
+    return {scenario: {r["seed"]: r for r in rows if r["scenario"] == scenario and r["controller"] == controller}}
+
+
+def fault_cost(rows: list[dict], scenario: str, metric: str) -> tuple[float, float, float, int]:
+    """(twin mean, mean cost %, half-width of its 95% t-interval, n) of none's ``metric`` against the twin."""
+    pairs = [(r[f"twin_{metric}"], r[metric]) for r in rows if r["scenario"] == scenario
+             and r["controller"] == "none" and r.get(f"twin_{metric}")]
+    if not pairs:
+        return math.nan, math.nan, math.nan, 0
+    twin, none = (np.array(x, float) for x in zip(*pairs))
+    cost = 100 * (1 - none / twin)
+    half = stats.t.ppf(0.975, len(cost) - 1) * cost.std(ddof=1) / math.sqrt(len(cost)) if len(cost) > 1 else math.nan
+    return float(twin.mean()), float(cost.mean()), float(half), len(cost)
+
+
+def recovered(rows: list[dict], scenario: str, controller: str) -> tuple[float, float, float, float, float, int]:
+    """(IQM, CI low, CI high, mean, p of the paired delay t-test, counted seeds) of the recovered share."""
+    from leaderboard.stats import recovered_by_seed, recovered_share, stratified_bootstrap
+
+    none = _episodes(rows, scenario, "none")
+    share = recovered_share(_episodes(rows, scenario, controller), none)
+    values = share.get(scenario, np.empty(0))
+    if len(values) < 2:
+        return math.nan, math.nan, math.nan, math.nan, math.nan, len(values)
+    point, lo, hi = stratified_bootstrap(share)
+    seeds = sorted(recovered_by_seed(_episodes(rows, scenario, controller), none).get(scenario, {}))
+    a = np.array([_episodes(rows, scenario, controller)[scenario][s]["fault_delay_vh"] for s in seeds])
+    b = np.array([none[scenario][s]["fault_delay_vh"] for s in seeds])
+    p = float(stats.ttest_rel(a, b).pvalue) if np.std(a - b) > 0 else 1.0
+    return point, lo, hi, float(values.mean()), p, len(values)
+
+
 def table(rows: list[dict]) -> str:
-    """Markdown table of the headline metric and crashes per scenario and controller."""
+    """Markdown table: the fault cost under none, and each controller's recovered share, TTR, crashes."""
     import mixedautonomy_env as ma
 
-    lines = ["| scenario | metric | controller | n | mean | diff vs none [95% CI] | p | crashes (diff, p) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| scenario | headline | twin | fault cost [95% CI] | delay none (veh-h) | controller | seeds | "
+             "recovered IQM [95% CI] | mean | p (delay) | TTR s | crashes (diff, p) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for sid in dict.fromkeys(r["scenario"] for r in rows):
         metric = HEADLINE[ma.load_scenario(sid).family]
-        for c in CONTROLLERS:
+        twin, cost, half, n = fault_cost(rows, sid, metric)
+        delay = np.mean([r["fault_delay_vh"] for r in rows if r["scenario"] == sid and r["controller"] == "none"])
+        head = f"| {sid} | {metric} | {twin:.1f} | {cost:+.1f}% [{cost - half:+.1f}, {cost + half:+.1f}] | {delay:.3f}"
+        for c in CONTROLLERS[1:]:
             if not any(r["scenario"] == sid and r["controller"] == c for r in rows):
                 continue
-            mean, diff, half, p, n = paired(rows, sid, c, metric)
+            point, lo, hi, mean, p, k = recovered(rows, sid, c)
+            ttr = np.mean([r["ttr_s"] for r in rows if r["scenario"] == sid and r["controller"] == c
+                           and r.get("ttr_s") is not None] or [math.nan])
             cm, cd, _, cp, _ = paired(rows, sid, c, "crashes")
-            if c == "none":
-                lines.append(f"| {sid} | {metric} | none | {n} | {mean:.2f} | - | - | {cm:.2f} |")
-            else:
-                lines.append(f"| {sid} | {metric} | {c} | {n} | {mean:.2f} | {diff:+.2f} "
-                             f"[{diff - half:+.2f}, {diff + half:+.2f}] | {p:.2g} | {cm:.2f} ({cd:+.2f}, {cp:.2g}) |")
+            lines.append(f"{head} | {c} | {k} | {point:+.2f} [{lo:+.2f}, {hi:+.2f}] | {mean:+.2f} | {p:.2g} | "
+                         f"{ttr:.1f} | {cm:.2f} ({cd:+.2f}, {cp:.2g}) |")
     return "\n".join(lines)
 
 
@@ -104,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", default="1000-1049", help="first-last (inclusive); never tune on these")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--block", type=int, default=10, help="seeds per task")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/headroom.jsonl"))
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/headroom_v5.jsonl"))
     parser.add_argument("--table", type=Path, help="also write the Markdown table here")
     args = parser.parse_args(argv)
     seeds = parse_seeds(args.seeds)

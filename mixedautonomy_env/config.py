@@ -45,6 +45,12 @@ MAX_SURGE_MULTIPLIER = 100.0  # demand_surge: beyond this a surge adds thousands
 class VehicleType:
     """One SUMO vehicle type (``vType``). Humans use SUMO's IDM with these parameters.
 
+    Every value is the ``[human]`` / ``[cav]`` table's key of the same name; the families' TOMLs give
+    their sources. ``action_step_length`` is SUMO's reaction time (``actionStepLength``: how often the
+    driver decides, s; 0 = every simulation step). ``accel_noise`` is Flow's human acceleration noise
+    (std in m/s^2, applied as ``sqrt(sim_step) * N(0, accel_noise)`` on each step's acceleration; 0 =
+    none), drawn by the kernel (see :meth:`~mixedautonomy_env.kernel.Kernel.start`).
+
     ``speed_mode`` and ``lane_change_mode`` are SUMO's bit sets (e.g. 1 = safe speed only,
     9 = safe speed + right of way, 25 = + brake at red, 31 = all checks; lane change 0 = never,
     512 = no lane changes except safety, 1621 = SUMO default behaviour).
@@ -59,6 +65,9 @@ class VehicleType:
     delta: float = 4.0  # IDM acceleration exponent
     speed_factor: float = 1.0  # multiplier on the lane speed limit
     speed_dev: float = 0.1  # std of the per-vehicle speed factor
+    sigma: float = 0.5  # SUMO's driver imperfection (its default; Flow's CoRL-era humans set 0.5)
+    action_step_length: float = 0.0  # s, SUMO actionStepLength; 0 = the simulation step
+    accel_noise: float = 0.0  # m/s^2, Flow's human acceleration noise (std); 0 = none
     impatience: float = 0.5
     length: float = 5.0  # m
     speed_mode: int = 25
@@ -209,7 +218,9 @@ class FaultSpec:
     excluded); the start is ``start`` or, if ``start_window`` is given, drawn uniformly from it.
 
     ``target``: which vehicle or light - "any", "human", "cav", a vehicle id, "any_light" or
-    "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route).
+    "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route). ``edges``
+    (vehicle faults): strike only vehicles on these edges of the network - where the fault is
+    counterable, e.g. the bottleneck's two-lane edge "4" before its last merge; empty = any edge.
     ``probability``: chance that the fault happens in an episode (drawn from the episode seed).
     Kind parameters: ``decel`` (hard_brake and stall: the braking to a standstill, m/s^2),
     ``speed_factor`` (aggressive_driver: commanded speed / lane limit), ``multiplier`` (demand_surge,
@@ -225,6 +236,7 @@ class FaultSpec:
     start: float = 0.0  # s
     start_window: tuple[float, ...] = ()  # (earliest, latest) s, overrides `start`
     target: str = "any"
+    edges: tuple[str, ...] = ()  # vehicle faults: pick only vehicles on these edges (network edge ids); () = any
     probability: float = 1.0
     decel: float = 7.5  # m/s^2
     speed_factor: float = 1.3
@@ -505,6 +517,16 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
         (cfg.reward.outflow_window > 0, "reward.outflow_window must be > 0 s"),
     ]
     checks += _geometry_checks(cfg.network)
+    for name, vt in (("human", cfg.human), ("cav", cfg.cav)):
+        checks += [
+            (vt.accel > 0 and vt.decel > 0 and vt.tau > 0 and vt.min_gap >= 0,
+             f"{name}.accel, {name}.decel and {name}.tau must be > 0 and {name}.min_gap >= 0"),
+            (0 <= vt.sigma <= 1, f"{name}.sigma must be within [0, 1] (SUMO's driver imperfection), got {vt.sigma:g}"),
+            (vt.action_step_length >= 0, f"{name}.action_step_length must be >= 0 s (0: every simulation step), "
+             f"got {vt.action_step_length:g}"),
+            (0 <= vt.accel_noise <= MAX_NOISE_SIGMA, f"{name}.accel_noise must be within [0, {MAX_NOISE_SIGMA:g}] "
+             f"m/s^2, got {vt.accel_noise:g}"),
+        ]
     d, r = cfg.detectors, cfg.recovery
     checks += [
         (d.slow_speed >= 0 and d.slow_time > 0 and d.red_wait_limit > 0,

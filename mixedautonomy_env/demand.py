@@ -120,7 +120,8 @@ def _vtype_xml(name: str, vt: VehicleType) -> str:
     return "  <vType " + _attrs(
         id=name, accel=vt.accel, decel=vt.decel, emergencyDecel=vt.emergency_decel, tau=vt.tau,
         minGap=vt.min_gap, maxSpeed=vt.max_speed, delta=vt.delta, speedFactor=vt.speed_factor,
-        speedDev=vt.speed_dev, impatience=vt.impatience, length=vt.length, carFollowModel="IDM",
+        speedDev=vt.speed_dev, sigma=vt.sigma, actionStepLength=vt.action_step_length or None,
+        impatience=vt.impatience, length=vt.length, carFollowModel="IDM",
         laneChangeModel="LC2013", emissionClass=vt.emission_class, color=color,
     ) + "/>"
 

@@ -126,6 +126,7 @@ class MixedAutonomyEnv(ParallelEnv):
                                     tl_act.n, self._residual)
         self._car_following = {name: CarFollowing(vt.accel, vt.decel, vt.emergency_decel, vt.tau, vt.min_gap, vt.delta)
                                for name, vt in vehicle_types(cfg).items()}  # IDM of residual CAV actions
+        self._accel_noise = {name: vt.accel_noise for name, vt in vehicle_types(cfg).items() if vt.accel_noise > 0}
         self._injectors = Injectors(cfg, spec, self._demand.modes)
         self._recovery = RecoveryTracker(cfg.recovery, cfg.step_length)
         # the fault-free twin (see _fault_free_twin): computed only where windows or the reward use it
@@ -166,7 +167,8 @@ class MixedAutonomyEnv(ParallelEnv):
         twin = self._fault_free_twin(sumo_seed, noise_seed) if self._use_twin else None
         self._info = self._sim.start(self.sumo_args(sumo_seed), self._demand.modes, self._approaches(),
                                      cfg.sim_step, (self._episode_start, self._episode_end),
-                                     cfg.detectors.slow_speed, noise_seed, self._car_following, cfg.sumo.emissions)
+                                     cfg.detectors.slow_speed, noise_seed, self._car_following, cfg.sumo.emissions,
+                                     self._accel_noise)
         if self._lights is None:
             self._setup_static(self._info)
         for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
@@ -505,7 +507,7 @@ class MixedAutonomyEnv(ParallelEnv):
         cfg = self.config
         self._sim.start(self.sumo_args(sumo_seed), self._demand.modes, self._approaches(), cfg.sim_step,
                         (self._episode_start, self._episode_end), cfg.detectors.slow_speed, noise_seed,
-                        self._car_following, False)  # the twin needs no emission totals
+                        self._car_following, False, self._accel_noise)  # the twin needs no emission totals
         departed, speed, arrivals, count = self._sim.run_nominal(cfg.warmup_steps, cfg.horizon, cfg.sims_per_step)
         self._check_inserted(departed)
         speed.flags.writeable = arrivals.flags.writeable = count.flags.writeable = False

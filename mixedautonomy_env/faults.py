@@ -148,7 +148,8 @@ class Injectors:
         if kind in VEHICLE_FAULTS:
             stops = kind == "stall"
             fits = (lambda vid: sim.stop_distance(vid, spec.decel) is not None) if stops else None
-            vid = self._pick_vehicle(spec.target if kind != "aggressive_driver" else "human", snap, sim, fits)
+            vid = self._pick_vehicle(spec.target if kind != "aggressive_driver" else "human", snap, sim, fits,
+                                     spec.edges)
             if vid is None:
                 return None  # no suitable vehicle now: the fault does not happen
             a.target = vid
@@ -201,9 +202,9 @@ class Injectors:
             out.released.add(a.light)
         self.log.append(Injection(a.spec.kind, a.start, t, a.target, "left the network" if gone else "end"))
 
-    def _pick_vehicle(self, rule: str, snap: Snapshot, sim, fits=None) -> str | None:
-        """A random vehicle of ``rule`` on an ordinary, non-exit road (and for which ``fits(vid)``
-        holds, when given), or None."""
+    def _pick_vehicle(self, rule: str, snap: Snapshot, sim, fits=None, edges: tuple[str, ...] = ()) -> str | None:
+        """A random vehicle of ``rule`` on an ordinary, non-exit road (one of ``edges`` when given, and
+        for which ``fits(vid)`` holds, when given), or None."""
         cavs = set(snap.cav_ids)
         if rule == "any":
             pool = list(snap.ids)
@@ -216,7 +217,8 @@ class Injectors:
         order = self._rng.permutation(len(pool)) if pool else []
         for i in order:  # the first one on an ordinary, non-exit road
             road = sim.road(pool[i])
-            if road and not road.startswith(":") and road not in self._exits and (fits is None or fits(pool[i])):
+            if (road and not road.startswith(":") and road not in self._exits and (not edges or road in edges)
+                    and (fits is None or fits(pool[i]))):
                 return pool[i]
         return None
 
@@ -288,6 +290,13 @@ def target_problem(cfg: ScenarioConfig) -> str | None:
     vehicles = None
     for i, f in enumerate(cfg.faults):
         where, t = f"faults[{i}] ({f.kind}): target {f.target!r}", f.target
+        edge_ids = sorted(e["id"] for e in spec.edges if e["id"] not in spec.exits)
+        wrong = [e for e in f.edges if e not in edge_ids]
+        if wrong or (f.edges and f.kind not in VEHICLE_FAULTS):
+            if wrong:
+                return (f"faults[{i}] ({f.kind}): edges {wrong!r} {'is' if len(wrong) == 1 else 'are'} not a "
+                        f"non-exit edge of this network{_close(wrong[0], edge_ids)}; use some of {edge_ids}")
+            return f"faults[{i}] ({f.kind}): edges applies to vehicle faults only ({', '.join(VEHICLE_FAULTS)})"
         if f.kind in VEHICLE_FAULTS:
             vehicles = vehicles or _vehicle_ids(cfg, spec)
             rules = ("any", "human") if f.kind == "aggressive_driver" else ("any", "human", "cav")

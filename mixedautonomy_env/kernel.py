@@ -313,7 +313,7 @@ class Kernel:
     def start(self, args: list[str], modes: dict[str, tuple[int, int]], approaches: dict[str, tuple[str, ...]],
               step_length: float, totals_window: tuple[float, float], slow_speed: float = 0.0,
               noise_seed: int = 0, car_following: dict[str, CarFollowing] | None = None,
-              emissions: bool = True) -> NetworkInfo:
+              emissions: bool = True, accel_noise: dict[str, float] | None = None) -> NetworkInfo:
         """Start (first call) or reload SUMO with ``args``; return the static network data.
 
         ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
@@ -329,10 +329,17 @@ class Kernel:
         SUMO's default delta, 4). Pass it positionally through a :class:`WorkerSimulation`.
         ``emissions=False`` asks SUMO for no emission totals (they cost about a third of SUMO's step
         on the grid); :meth:`episode_totals` then has None for CO2 and fuel.
+        ``accel_noise`` maps a vehicle type to the std (m/s^2) of Flow's human acceleration noise: after
+        each SUMO step a vehicle of that type gets ``sqrt(dt) * N(0, std)`` m/s^2 on its acceleration
+        for that step (Flow's ``BaseController``: ``accel += sqrt(sim_step) * normal(0, accel_noise)``),
+        from a generator of its own seeded by ``noise_seed`` (the sensor-noise fault does not shift it).
         """
         args = [*args, "-a", self._edge_data_file(*totals_window, emissions)]
         self._slow_speed = slow_speed
         self._noise = np.random.default_rng(noise_seed)
+        self._human_noise = np.random.default_rng([noise_seed, 1])
+        self._noise_std = {t: float(x) for t, x in (accel_noise or {}).items() if x > 0}
+        self._noisy: dict[str, float] = {}  # vehicle -> its type's acceleration-noise std (m/s^2)
         if self._running:
             self._k.load(args)
         else:
@@ -462,6 +469,8 @@ class Kernel:
                     self._forget(c.victim)
             if self._crashed and self._crash_stand >= 0:
                 removed.extend(self._remove_crashed(k.simulation.getTime()))
+            if self._noisy:
+                self._add_human_noise()
             if req.noise_sigma > 0:
                 self._add_noise(req.noise_sigma)
         if req.lean:
@@ -690,10 +699,27 @@ class Kernel:
         for vid, v in zip(ids, noisy.tolist()):
             set_speed(vid, v)
 
+    def _add_human_noise(self) -> None:
+        """Flow's human acceleration noise on the vehicles of noisy types still in the network (in
+        departure order; crashed vehicles stand)."""
+        present = set(self._ids())
+        for vid in [v for v in self._noisy if v not in present]:
+            del self._noisy[vid]
+        ids = [v for v in self._noisy if v not in self._crashed]
+        if not ids:
+            return
+        std = np.array([self._noisy[v] for v in ids])
+        accel = np.sqrt(self._dt) * self._human_noise.normal(0.0, 1.0, len(ids)) * std
+        speeds = np.fromiter(map(self._speed, ids), float, len(ids))
+        for vid, v in zip(ids, np.maximum(speeds + accel * self._dt, 0.0).tolist()):
+            self._set_previous_speed(vid, v)
+
     def _on_depart(self, ids: tuple[str, ...]) -> None:
         veh = self._k.vehicle
         for vid in ids:
             vtype = veh.getTypeID(vid)
+            if vtype in self._noise_std:
+                self._noisy[vid] = self._noise_std[vtype]
             speed_mode, lc_mode = self._modes.get(vtype, (31, 1621))
             veh.setSpeedMode(vid, speed_mode)
             veh.setLaneChangeMode(vid, lc_mode)
