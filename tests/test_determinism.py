@@ -72,3 +72,12 @@ def test_second_env_in_process_uses_a_worker_with_identical_results(make_env):
         third.reset(seed=0)
     assert third.simulation.in_process
     assert rollout_digest(third, seed=4) == rollout_digest(second, seed=4)
+
+
+def test_human_acceleration_noise_moves_humans_only(make_env):
+    # Flow's figure-eight humans carry acceleration noise (the family default); CAVs never do
+    quiet = {"human": {"accel_noise": 0.0}}
+    noisy_run = rollout_digest(make_env("figure_eight_1", horizon=60), 4)
+    assert rollout_digest(make_env("figure_eight_1", horizon=60, **quiet), 4) != noisy_run
+    cavs_only = rollout_digest(make_env("figure_eight_2", horizon=60), 4)  # 14 CAVs, no humans
+    assert rollout_digest(make_env("figure_eight_2", horizon=60, **quiet), 4) == cavs_only
