@@ -93,7 +93,7 @@ def test_twin_cache_is_bounded(make_env, monkeypatch):
 # -- windows against the twin ---------------------------------------------------------------------
 @pytest.mark.parametrize("sid, fault, bound", [
     ("merge_0", {"kind": "stall", "start": 60.0, "duration": 20.0}, 40.0),
-    ("figure_eight_1", {"kind": "stall", "start": 10.0, "duration": 10.0}, 10.0),
+    ("figure_eight_1", {"kind": "stall", "start": 5.0, "duration": 15.0}, 10.0),  # a stop: 15 s to be detected
 ])
 def test_window_closes_once_back_near_the_twin(sid, fault, bound, make_env):
     env = make_env(sid, horizon=300, faults=[fault], **NEVER)
@@ -112,15 +112,16 @@ def test_window_closes_once_back_near_the_twin(sid, fault, bound, make_env):
 
 
 def test_over_capacity_window_closes_against_the_twin_not_the_pre_fault_level(make_env):
-    """bottleneck_1 slows fault-free from 19 to 4 m/s: 0.8 x the pre-fault speed is never reached
-    again, 0.9 x the twin is (seed 9: a stall from 59.5 s to 99.5 s)."""
-    twin = make_env("bottleneck_1", **NEVER)
-    run(twin, seed=9)
+    """bottleneck_1 over capacity (Table 1's 2500 veh/h, Flow HEAD's humans: suite v4) slows fault-free from 19 to 4 m/s: 0.8 x the
+    pre-fault speed is never reached again, 0.9 x the twin is (a stall from 60 s to 100 s)."""
+    over = {"demand": {"inflow": 2500.0}, "human": {"accel": 2.6, "decel": 4.5}, "faults": [{"kind": "stall", "start": 60.0, "duration": 40.0}]}
+    twin = make_env("bottleneck_1", **NEVER, **over)
+    run(twin, seed=7)
     (w,) = twin.recovery_windows
-    assert w.closed is not None and w.closed <= 99.5 + twin.config.recovery.hold_time + 30
+    assert w.closed is not None and w.closed <= 100.0 + twin.config.recovery.hold_time + 30
     twin.close()
-    pre = make_env("bottleneck_1", **NEVER, **NO_TWIN)
-    _, _, infos = run(pre, seed=9)
+    pre = make_env("bottleneck_1", **NEVER, **NO_TWIN, **over)
+    _, _, infos = run(pre, seed=7)
     (p,) = pre.recovery_windows
     assert p.opened == w.opened and p.closed is None
     assert infos[-1][1]["episode"]["window_s"] == pytest.approx(pre.config.horizon * pre.config.step_length - p.opened)
