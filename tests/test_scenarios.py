@@ -31,8 +31,10 @@ TABLES = {
     "merge_unseen": (750, None, None, 0.20, 2000.0, None),
 }
 # Where suite v5 departs from the tables' inflow (veh/h), said in the scenario's notes: the tables'
-# bottleneck inflows break down with no fault under Flow's CoRL humans (docs/fundamental_diagram/)
-V5_INFLOW = {"bottleneck_0": 1900.0, "bottleneck_1": 1900.0, "bottleneck_2": 3000.0, "bottleneck_unseen": 2600.0}
+# bottleneck inflows break down with no fault under Flow's CoRL humans, the merge's is over its
+# capacity (docs/fundamental_diagram/)
+V5_INFLOW = {"bottleneck_0": 1900.0, "bottleneck_1": 1900.0, "bottleneck_2": 3000.0, "bottleneck_unseen": 2600.0,
+             "merge_0": 1500.0, "merge_1": 1500.0, "merge_2": 1500.0, "merge_unseen": 1500.0}
 
 
 def test_all_fifteen_ids_are_listed_and_registered():
@@ -62,7 +64,8 @@ def test_configs_follow_the_papers_tables(sid):
         assert cfg.demand.cav_share == pytest.approx(share)
     if sid in V5_INFLOW:
         assert cfg.demand.inflow == V5_INFLOW[sid]
-        assert f"{inflow:.0f} veh/h" in cfg.notes and "breaks down with no fault" in cfg.notes
+        assert f"{inflow:.0f} veh/h" in cfg.notes and ("breaks down with no fault" in cfg.notes
+                                                       or "over this merge's capacity" in cfg.notes)
     elif inflow is not None:
         assert cfg.demand.inflow == inflow
     if cfg.family == "bottleneck":
