@@ -208,7 +208,8 @@ class Reward:
     twin_gap_weight: float = 0.0  # reward per step at a full relative speed gap to the twin (>= 0)
 
 
-FaultKind = Literal["stall", "hard_brake", "aggressive_driver", "signal_failure", "demand_surge", "sensor_noise"]
+FaultKind = Literal["stall", "hard_brake", "aggressive_driver", "signal_failure", "demand_surge", "sensor_noise",
+                    "lane_block"]
 FAULT_KINDS: tuple[str, ...] = typing.get_args(FaultKind)
 
 
@@ -218,8 +219,9 @@ class FaultSpec:
     excluded); the start is ``start`` or, if ``start_window`` is given, drawn uniformly from it.
 
     ``target``: which vehicle or light - "any", "human", "cav", a vehicle id, "any_light" or
-    "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route). ``edges``
-    (vehicle faults): strike only vehicles on these edges of the network - where the fault is
+    "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route); for lane_block
+    "any" (a random lane of a multi-lane edge, of ``edges`` when given) or a lane id ("4_0"). ``edges``
+    (vehicle faults and lane_block): strike only vehicles or lanes on these edges of the network - where the fault is
     counterable, e.g. the bottleneck's two-lane edge "4" before its last merge; empty = any edge.
     ``probability``: chance that the fault happens in an episode (drawn from the episode seed).
     Kind parameters: ``decel`` (hard_brake and stall: the braking to a standstill, m/s^2),

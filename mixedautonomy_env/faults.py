@@ -14,6 +14,9 @@ draw from ``start_window``) and, when it starts, which vehicle or light it hits 
   ``duration`` s after the start;
 * ``aggressive_driver``: a human drives at ``speed_factor`` x the speed limit with SUMO's safety
   checks off (speed mode 0): it ignores safe gaps and can crash;
+* ``lane_block``: an incident closes one lane of a multi-lane road for ``duration`` s (SUMO lane
+  permissions): traffic moves to the other lanes, and a vehicle on it at its end waits for it to
+  reopen;
 * ``signal_failure``: a light is stuck on the signal it shows (no switching, no programme);
 * ``demand_surge``: inflow on the target entries is multiplied by ``multiplier``;
 * ``sensor_noise``: Gaussian noise (``sigma`` m/s^2) on every vehicle's applied acceleration.
@@ -37,8 +40,10 @@ from mixedautonomy_env.demand import _flows, episode_seconds, initial_vehicles
 from mixedautonomy_env.kernel import (
     AddVehicle,
     BrakeTo,
+    CloseLane,
     Command,
     HoldSignal,
+    OpenLane,
     ResumeVehicle,
     SetSpeed,
     SetSpeedMode,
@@ -93,6 +98,7 @@ class Injectors:
         self._step = cfg.step_length
         self._modes = modes
         self._lights = spec.lights
+        self._lanes = multi_lanes(spec)
         self._exits = set(spec.exits)
         self._entries = _entry_rates(cfg, spec)
         self._cav_share = cfg.demand.cav_share
@@ -153,8 +159,10 @@ class Injectors:
             if vid is None:
                 return None  # no suitable vehicle now: the fault does not happen
             a.target = vid
-            if stops:
-                out.calls.append(StopVehicle(vid, sim.stop_distance(vid, spec.decel), spec.duration))
+            if stops:  # brake at `decel` (SUMO's own approach to a stop brakes at the driver's decel) onto the stop
+                v = float(snap.speed[snap.ids.index(vid)])
+                out.calls += [BrakeTo(vid, 0.0, max(v / spec.decel, self._step)),
+                              StopVehicle(vid, sim.stop_distance(vid, spec.decel), spec.duration)]
                 a.restore = [ResumeVehicle(vid)]
             elif kind == "hard_brake":  # brake at `decel` to a standstill, stand until the end
                 v = float(snap.speed[snap.ids.index(vid)])
@@ -175,6 +183,10 @@ class Injectors:
         elif kind == "demand_surge":
             a.surge = {route: 0.0 for route in self._surge_routes(spec.target)}
             a.target = spec.target
+        elif kind == "lane_block":
+            a.target = self._pick_lane(spec)
+            out.calls.append(CloseLane(a.target))
+            a.restore = [OpenLane(a.target)]
         else:  # sensor_noise
             a.target = "all vehicles"
             out.noise_sigma = max(out.noise_sigma, spec.sigma)
@@ -189,6 +201,8 @@ class Injectors:
             self._surge(a, out)
         elif kind == "sensor_noise":
             out.noise_sigma = max(out.noise_sigma, a.spec.sigma)
+        elif kind == "lane_block":
+            pass  # closed until _finish opens it
         elif a.target:
             out.blocked.add(a.target)
             if a.hold_from is not None and t >= a.hold_from - 1e-9:  # hard_brake: stopped, now stand
@@ -222,6 +236,12 @@ class Injectors:
                 return pool[i]
         return None
 
+    def _pick_lane(self, spec: FaultSpec) -> str:
+        if spec.target != "any":
+            return spec.target
+        pool = [lane for edge, lanes in self._lanes.items() if not spec.edges or edge in spec.edges for lane in lanes]
+        return pool[int(self._rng.integers(len(pool)))]
+
     def _pick_light(self, rule: str) -> int:
         if rule.startswith("tl_") and rule[3:].isdigit() and int(rule[3:]) < len(self._lights):
             return int(rule[3:])
@@ -249,6 +269,12 @@ class Injectors:
                 self._surge_count += 1
                 out.calls.append(AddVehicle(vid, route, vtype, self._depart_lane, speed))
             a.surge[route] = owed
+
+
+def multi_lanes(spec: NetworkSpec) -> dict[str, list[str]]:
+    """Lane ids of every non-exit edge with two or more lanes (where a lane_block leaves a way past)."""
+    return {e["id"]: [f"{e['id']}_{i}" for i in range(int(e["numLanes"]))] for e in spec.edges
+            if int(e["numLanes"]) >= 2 and e["id"] not in spec.exits}
 
 
 def _entry_rates(cfg: ScenarioConfig, spec: NetworkSpec) -> dict[str, tuple[str, float, float]]:
@@ -285,6 +311,8 @@ def target_problem(cfg: ScenarioConfig) -> str | None:
     * ``demand_surge``: "all", "any", an entry role ("main"; "ramp" when it has an inflow; on the grid
       "east_west" or "north_south") or an entry route.
     * ``sensor_noise``: every vehicle: "any" or "all".
+    * ``lane_block``: "any" or a lane id of a non-exit edge with two or more lanes (of ``edges`` when
+      given); a network without such an edge (figure eight, merge, grid: one lane) has none.
     """
     spec = build_spec(cfg.network)
     vehicles = None
@@ -292,11 +320,23 @@ def target_problem(cfg: ScenarioConfig) -> str | None:
         where, t = f"faults[{i}] ({f.kind}): target {f.target!r}", f.target
         edge_ids = sorted(e["id"] for e in spec.edges if e["id"] not in spec.exits)
         wrong = [e for e in f.edges if e not in edge_ids]
+        if f.kind == "lane_block":
+            lanes = multi_lanes(spec)
+            pool = [lane for e, ls in lanes.items() if not f.edges or e in f.edges for lane in ls]
+            if not wrong and not pool:
+                return (f"faults[{i}] (lane_block): no multi-lane edge{' among edges' if f.edges else ''} in this "
+                        f"network to close a lane of (multi-lane edges: {sorted(lanes) or 'none'})")
+            if not wrong and t != "any" and t not in pool:
+                return (f"{where} is not a lane of a multi-lane edge{_close(t, pool)}; use 'any' or one of "
+                        f"{', '.join(pool[:8])}")
+            if not wrong:
+                continue
         if wrong or (f.edges and f.kind not in VEHICLE_FAULTS):
             if wrong:
                 return (f"faults[{i}] ({f.kind}): edges {wrong!r} {'is' if len(wrong) == 1 else 'are'} not a "
                         f"non-exit edge of this network{_close(wrong[0], edge_ids)}; use some of {edge_ids}")
-            return f"faults[{i}] ({f.kind}): edges applies to vehicle faults only ({', '.join(VEHICLE_FAULTS)})"
+            return (f"faults[{i}] ({f.kind}): edges applies to vehicle faults and lane_block only "
+                    f"({', '.join(VEHICLE_FAULTS)}, lane_block)")
         if f.kind in VEHICLE_FAULTS:
             vehicles = vehicles or _vehicle_ids(cfg, spec)
             rules = ("any", "human") if f.kind == "aggressive_driver" else ("any", "human", "cav")

@@ -194,7 +194,24 @@ class ResumeVehicle:
     vehicle: str
 
 
-Command = SetSpeed | BrakeTo | SetSpeedMode | HoldSignal | AddVehicle | StopVehicle | ResumeVehicle
+@dataclass(frozen=True)
+class CloseLane:
+    """Close a lane to traffic (SUMO lane permissions: no passenger vehicles, the class of every
+    vehicle here): lane changers leave it, no vehicle enters it, a vehicle on it at its end waits."""
+
+    lane: str
+
+
+@dataclass(frozen=True)
+class OpenLane:
+    """Open a lane closed by :class:`CloseLane` again (every vehicle class allowed, the networks' own
+    permissions)."""
+
+    lane: str
+
+
+Command = (SetSpeed | BrakeTo | SetSpeedMode | HoldSignal | AddVehicle | StopVehicle | ResumeVehicle | CloseLane
+           | OpenLane)
 
 
 @dataclass
@@ -660,6 +677,10 @@ class Kernel:
                 case StopVehicle(vid, distance, duration):
                     pos = veh.getLanePosition(vid) + distance
                     veh.setStop(vid, veh.getRoadID(vid), pos, veh.getLaneIndex(vid), duration)
+                case CloseLane(lane):
+                    self._k.lane.setDisallowed(lane, ["passenger"])
+                case OpenLane(lane):
+                    self._k.lane.setDisallowed(lane, [])
                 case ResumeVehicle(vid):
                     if veh.isStopped(vid):
                         veh.resume(vid)

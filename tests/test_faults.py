@@ -75,7 +75,8 @@ def test_same_seed_same_fault_log(make_env):
 
 
 def test_recovery_window_closes_and_ttr_is_open_to_close(make_env):
-    env = make_env("merge_0", faults=[{"kind": "stall", "start": 60.0, "duration": 20.0}], horizon=400, **GATED)
+    env = make_env("merge_0", faults=[{"kind": "stall", "start": 60.0, "duration": 20.0}], horizon=400,
+                   demand={"inflow": 1200.0}, **GATED)  # below capacity: the queue is gone well before 400 s
     infos = run(env)
     active = [i["cav_0"]["fault_active"] for i in infos]
     opened = active.index(True)
@@ -272,12 +273,42 @@ def test_a_stall_is_a_sumo_stop_that_traffic_passes_and_nothing_teleports(make_e
         if log and log[0].target in env.snapshot.ids:
             vid = log[0].target
             stopped.append((t, sim.call("vehicle", "isStopped", vid)))
-            if 40.0 <= t < 69.0:
+            if 45.0 <= t < 69.0:
                 lanes.add(sim.call("vehicle", "getLaneID", vid))
                 passed += len(env.snapshot.arrived)
     assert teleports == 0
-    during = [s for t, s in stopped if 40.0 <= t < 69.0]
+    during = [s for t, s in stopped if 45.0 <= t < 69.0]  # it comes to rest at its stop within 15 s
     assert during and all(during), "a stalled vehicle stands at a SUMO stop (not a setSpeed hold)"
     assert len(lanes) == 1, "in its lane"
     assert not any(s for t, s in stopped if t >= 71.0), "and is resumed when the fault ends"
     assert passed > 5, "traffic behind it moves to the other lanes and goes on leaving the network"
+
+
+def test_a_lane_block_closes_one_lane_and_traffic_uses_the_other(make_env):
+    env = make_env("bottleneck_1", horizon=300, control={"actions": "never"},
+                   faults=[{"kind": "lane_block", "edges": ["4"], "start": 60.0, "duration": 50.0}])
+    env.reset(seed=1)
+    sim, dt, inside, after = env.simulation, env.config.step_length, [], []
+    while env.agents:
+        env.step({})
+        t = env.episode_step * dt
+        (lane,) = {i.target for i in env.injection_log if i.kind == "lane_block"} or {None}
+        if lane is not None and 70.0 <= t < 110.0:
+            inside.append((sim.call("lane", "getDisallowed", lane), sim.call("lane", "getLastStepVehicleNumber", lane)))
+        elif lane is not None and t >= 111.0:
+            after.append(sim.call("lane", "getDisallowed", lane))
+    assert lane in ("4_0", "4_1")
+    assert all("passenger" in dis for dis, _ in inside), "closed for its duration"
+    counts = [n for _, n in inside]
+    assert all(b <= a for a, b in zip(counts, counts[1:])), "no vehicle enters it; those on it leave or wait"
+    assert after and not any(after), "and open again"
+    assert env.last_episode["fault_delay_vh"] > 0.1, "half the capacity for 50 s: a queue"
+
+
+def test_lane_block_needs_a_multi_lane_edge():
+    with pytest.raises(ConfigError, match=r"lane_block\): no multi-lane edge in this network"):
+        ma.load_scenario("merge_0", {"faults": [{"kind": "lane_block", "duration": 5.0}]})
+    with pytest.raises(ConfigError, match=r"is not a lane of a multi-lane edge .*did you mean '4_"):
+        ma.load_scenario("bottleneck_0", {"faults": [{"kind": "lane_block", "duration": 5.0, "target": "4_9"}]})
+    with pytest.raises(ConfigError, match=r"edges \['7'\] is not a non-exit edge"):
+        ma.load_scenario("bottleneck_0", {"faults": [{"kind": "stall", "duration": 5.0, "edges": ["7"]}]})

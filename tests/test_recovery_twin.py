@@ -112,9 +112,11 @@ def test_window_closes_once_back_near_the_twin(sid, fault, bound, make_env):
 
 
 def test_over_capacity_window_closes_against_the_twin_not_the_pre_fault_level(make_env):
-    """bottleneck_1 over capacity (Table 1's 2500 veh/h, Flow HEAD's humans: suite v4) slows fault-free from 19 to 4 m/s: 0.8 x the
-    pre-fault speed is never reached again, 0.9 x the twin is (a stall from 60 s to 100 s)."""
-    over = {"demand": {"inflow": 2500.0}, "human": {"accel": 2.6, "decel": 4.5}, "faults": [{"kind": "stall", "start": 60.0, "duration": 40.0}]}
+    """bottleneck_1 over capacity (Table 1's 2500 veh/h, Flow HEAD's humans: suite v4) slows fault-free
+    from 19 to 4 m/s: 0.8 x the pre-fault speed is never reached again, 0.9 x the twin is (a stall from
+    60 s to 100 s)."""
+    over = {"demand": {"inflow": 2500.0}, "human": {"accel": 2.6, "decel": 4.5},
+            "faults": [{"kind": "stall", "start": 60.0, "duration": 40.0}]}
     twin = make_env("bottleneck_1", **NEVER, **over)
     run(twin, seed=7)
     (w,) = twin.recovery_windows

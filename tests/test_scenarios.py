@@ -33,7 +33,7 @@ TABLES = {
 # Where suite v5 departs from the tables' inflow (veh/h), said in the scenario's notes: the tables'
 # bottleneck inflows break down with no fault under Flow's CoRL humans, the merge's is over its
 # capacity (docs/fundamental_diagram/)
-V5_INFLOW = {"bottleneck_0": 1900.0, "bottleneck_1": 1900.0, "bottleneck_2": 3000.0, "bottleneck_unseen": 2600.0,
+V5_INFLOW = {"bottleneck_0": 1600.0, "bottleneck_1": 1900.0, "bottleneck_2": 3000.0, "bottleneck_unseen": 2600.0,
              "merge_0": 1500.0, "merge_1": 1500.0, "merge_2": 1500.0, "merge_unseen": 1500.0}
 
 
