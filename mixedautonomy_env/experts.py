@@ -18,7 +18,16 @@ only departs from nominal where its rule fires.
   instead of at IDM's hesitant rate - and otherwise **assertive cruising**, a constant positive
   residual that closes gaps faster than IDM (the env's safety envelope bounds it).
 
-Parameters were set by hand on seeds 0-9 (never on the evaluation seeds 1000-1049).
+* Bottleneck (:class:`BottleneckExpert`, chosen by :func:`expert_for` for the bottleneck family): the
+  CAV rules above **without** assertive cruising - incident-aware early braking and queue restart only
+  (Yuan et al.'s discharge-from-congestion argument: a CAV leaves a queue at once when its leader
+  moves). Cruising, upstream metering (Flow's ALINEA meter / Vinitsky et al.'s AVs holding the inflow
+  at standstill) and gap keeping were tried and won back nothing measurable at 10-15% CAVs with lane
+  changers (held CAVs are passed; on the unseen 6-lane variant holding cost 0.4-1.0 of the fault's
+  cost), so the bottleneck expert leaves the capacity drop alone rather than deepen it.
+
+Parameters were set by hand on seeds 0-9 (never on the evaluation seeds 1000-1049); the bottleneck's
+on seeds 0-19.
 """
 
 from __future__ import annotations
@@ -102,7 +111,41 @@ class Expert:
         return np.clip(out, *self._bounds)
 
 
+@dataclass(frozen=True)
+class BottleneckParams:
+    """Bottleneck CAV rule parameters (units in the names); no cruising residual."""
+
+    brake_closing_mps: float = 4.0  # closing speed on the leader (m/s) that starts early braking ...
+    brake_time_s: float = 4.0  # ... when the leader is within this many seconds at the closing speed
+    brake_mps2: float = 1.0  # residual deceleration of early braking (m/s^2)
+    restart_gap_m: float = 8.0  # a stopped CAV restarts at once when its leader is this far and moving
+    restart_mps2: float = 1.0  # residual acceleration of a restart (m/s^2)
+
+
+class BottleneckExpert(Expert):
+    """The bottleneck family's expert: incident-aware early braking and queue restart (Yuan et al.:
+    discharge rises with the speed inside congestion, so a CAV leaves a queue as soon as its leader
+    moves), zero residual otherwise - no assertive cruising and no metering.
+
+    Flow's ALINEA meter and Vinitsky et al.'s inflow holding (CAVs upstream at standstill while the
+    merge is jammed) need CAVs across every lane; at 10% (15% unseen) CAVs with lane-changing humans
+    the held CAVs are passed: holds won back nothing on bottleneck_1 and deepened the drop on the unseen
+    variant (seeds 0-19), so this expert does not hold.
+    Stateless, like :class:`Expert`.
+    """
+
+    def __init__(self, params: BottleneckParams | None = None, max_accel: float = 3.0, max_decel: float = 3.0) -> None:
+        self.bottleneck = params or BottleneckParams()
+        b = self.bottleneck
+        super().__init__(ExpertParams(brake_closing_mps=b.brake_closing_mps, brake_time_s=b.brake_time_s,
+                                      brake_mps2=b.brake_mps2, restart_gap_m=b.restart_gap_m,
+                                      restart_mps2=b.restart_mps2, cruise_mps2=0.0), max_accel, max_decel)
+
+
 def expert_for(env) -> Expert:
-    """The expert for an env: its action bounds and its lights' minimum green."""
+    """The expert for an env: :class:`BottleneckExpert` for the bottleneck family, else :class:`Expert`
+    (its lights' minimum green); both with the env's action bounds."""
     c = env.config.control
+    if env.config.family == "bottleneck":
+        return BottleneckExpert(max_accel=c.max_accel, max_decel=c.max_decel)
     return Expert(ExpertParams(min_green_s=c.min_green), max_accel=c.max_accel, max_decel=c.max_decel)

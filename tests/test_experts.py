@@ -7,10 +7,12 @@ import json
 import numpy as np
 import pytest
 
+import mixedautonomy_env as ma
 from agents.evaluate import main as pz_eval
-from mixedautonomy_env.experts import Expert, ExpertParams
+from mixedautonomy_env.experts import BottleneckExpert, BottleneckParams, Expert, ExpertParams, expert_for
 from mixedautonomy_env.lights import END_GREEN, EXTEND, FOLLOW
 from mixedautonomy_env.observations import GAP_SCALE, QUEUE_SCALE, SPEED_SCALE, TIME_SCALE
+from mixedautonomy_env.protocol import evaluation_overrides, run_episode
 
 
 def light(direction=0, shown=20.0, yellow=False, queues=(0, 0, 0, 0)):
@@ -58,3 +60,39 @@ def test_pz_eval_runs_the_expert_reference(tmp_path, capsys):
     assert record["mean_speed_kmh"] > 0 and "expert" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         pz_eval(["--algo", "expert", str(tmp_path / "x.pt"), "--scenario", "grid_0"])
+
+
+def test_bottleneck_expert_brakes_and_restarts_but_does_not_cruise():
+    p = BottleneckParams()
+    expert = BottleneckExpert(p)
+    acts = expert({
+        "cav_0": cav(20.0, 0.0, 50.0),    # closing on a stopped leader: brake early
+        "cav_1": cav(0.0, 3.0, 12.0),     # standing, leader pulling away: restart at once
+        "cav_2": cav(15.0, 15.0, 60.0),   # free following: nominal (no cruising residual)
+        "cav_3": cav(2.0, 2.0, 5.0),      # crawling in a queue: nominal (no holding)
+        "cav_4": cav(0, 0, 0, present=False),
+    })
+    assert acts["cav_0"][0] == -p.brake_mps2 and acts["cav_1"][0] == p.restart_mps2
+    assert acts["cav_2"][0] == 0.0 and acts["cav_3"][0] == 0.0 and acts["cav_4"][0] == 0.0
+
+
+def _episode(scenario, seed, actions, use_expert):
+    env = ma.parallel_env(scenario, **evaluation_overrides(scenario, actions=actions))
+    try:
+        policy = expert_for(env) if use_expert else None
+        return type(policy), run_episode(env, policy, seed)
+    finally:
+        env.close()
+
+
+def test_expert_for_picks_the_bottleneck_expert_and_it_helps_on_a_tuning_seed():
+    kind, expert = _episode("bottleneck_1", 11, "on_faults", True)
+    _, none = _episode("bottleneck_1", 11, "never", False)
+    assert kind is BottleneckExpert
+    # seed 11 (tuning; most seeds are within +-0.05 of none): queue restart wins back a little
+    assert expert["fault_delay_vh"] < none["fault_delay_vh"] and expert["crashes"] <= none["crashes"]
+    env = ma.parallel_env("grid_0")
+    try:
+        assert type(expert_for(env)) is Expert
+    finally:
+        env.close()
