@@ -142,10 +142,17 @@ class BottleneckExpert(Expert):
                                       restart_mps2=b.restart_mps2, cruise_mps2=0.0), max_accel, max_decel)
 
 
+# Per-family changes to ExpertParams. Merge (suite v5, set on merge_1 seeds 0-7, never the evaluation
+# seeds): restarting and cruising at the merge's whole action bound (1.5 m/s^2) discharges a stall's
+# queue faster; recovered share 0.22 against 0.17 with the defaults.
+FAMILY_PARAMS: dict[str, dict[str, float]] = {"merge": {"cruise_mps2": 1.5, "restart_mps2": 1.5}}
+
+
 def expert_for(env) -> Expert:
     """The expert for an env: :class:`BottleneckExpert` for the bottleneck family, else :class:`Expert`
-    (its lights' minimum green); both with the env's action bounds."""
+    (its lights' minimum green, :data:`FAMILY_PARAMS`); both with the env's action bounds."""
     c = env.config.control
     if env.config.family == "bottleneck":
         return BottleneckExpert(max_accel=c.max_accel, max_decel=c.max_decel)
-    return Expert(ExpertParams(min_green_s=c.min_green), max_accel=c.max_accel, max_decel=c.max_decel)
+    params = ExpertParams(min_green_s=c.min_green, **FAMILY_PARAMS.get(env.config.family, {}))
+    return Expert(params, max_accel=c.max_accel, max_decel=c.max_decel)
