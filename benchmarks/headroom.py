@@ -14,7 +14,8 @@ resumes where it stopped. The table gives, per scenario:
 * per controller, the recovered share of ``fault_delay_vh`` (``leaderboard.stats``: 1 - controller /
   none per seed, seeds where the faults cost under 1% of the twin's vehicle-hours left out): its IQM
   with a stratified-bootstrap 95% interval, its mean, and the p-value of a paired t-test of the
-  delay against none's (two-sided); TTR and crashes (difference from none, paired p).
+  delay against none's (two-sided); TTR over the windows that closed, the share of windows closed
+  before the horizon, and crashes (difference from none, paired p).
 """
 
 from __future__ import annotations
@@ -110,27 +111,37 @@ def recovered(rows: list[dict], scenario: str, controller: str) -> tuple[float, 
     return point, lo, hi, float(values.mean()), p, len(values)
 
 
+def windows(rows: list[dict], scenario: str, controller: str) -> tuple[float, float]:
+    """(mean TTR over closed windows in s, share of windows closed before the horizon)."""
+    rs = [r for r in rows if r["scenario"] == scenario and r["controller"] == controller]
+    ttr = [r["ttr_s"] for r in rs if r.get("ttr_s") is not None]
+    opened = sum(r["nsr"] + r["unrecovered"] for r in rs)
+    return (float(np.mean(ttr)) if ttr else math.nan), (sum(r["nsr"] for r in rs) / opened if opened else math.nan)
+
+
 def table(rows: list[dict]) -> str:
     """Markdown table: the fault cost under none, and each controller's recovered share, TTR, crashes."""
     import mixedautonomy_env as ma
 
     lines = ["| scenario | headline | twin | fault cost [95% CI] | delay none (veh-h) | controller | seeds | "
-             "recovered IQM [95% CI] | mean | p (delay) | TTR s | crashes (diff, p) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "recovered IQM [95% CI] | mean | p (delay) | TTR s | windows closed | crashes (diff, p) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for sid in dict.fromkeys(r["scenario"] for r in rows):
         metric = HEADLINE[ma.load_scenario(sid).family]
         twin, cost, half, n = fault_cost(rows, sid, metric)
         delay = np.mean([r["fault_delay_vh"] for r in rows if r["scenario"] == sid and r["controller"] == "none"])
         head = f"| {sid} | {metric} | {twin:.1f} | {cost:+.1f}% [{cost - half:+.1f}, {cost + half:+.1f}] | {delay:.3f}"
+        ttr, closed = windows(rows, sid, "none")
+        ncrash = np.mean([r["crashes"] for r in rows if r["scenario"] == sid and r["controller"] == "none"])
+        lines.append(f"{head} | none | {n} | 0 | 0 | - | {ttr:.1f} | {closed:.0%} | {ncrash:.2f} |")
         for c in CONTROLLERS[1:]:
             if not any(r["scenario"] == sid and r["controller"] == c for r in rows):
                 continue
             point, lo, hi, mean, p, k = recovered(rows, sid, c)
-            ttr = np.mean([r["ttr_s"] for r in rows if r["scenario"] == sid and r["controller"] == c
-                           and r.get("ttr_s") is not None] or [math.nan])
+            ttr, closed = windows(rows, sid, c)
             cm, cd, _, cp, _ = paired(rows, sid, c, "crashes")
             lines.append(f"{head} | {c} | {k} | {point:+.2f} [{lo:+.2f}, {hi:+.2f}] | {mean:+.2f} | {p:.2g} | "
-                         f"{ttr:.1f} | {cm:.2f} ({cd:+.2f}, {cp:.2g}) |")
+                         f"{ttr:.1f} | {closed:.0%} | {cm:.2f} ({cd:+.2f}, {cp:.2g}) |")
     return "\n".join(lines)
 
 
