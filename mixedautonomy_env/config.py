@@ -221,8 +221,9 @@ class FaultSpec:
     ``target``: which vehicle or light - "any", "human", "cav", a vehicle id, "any_light" or
     "tl_<i>"; for demand_surge the entry ("all", "main", "ramp" or a grid entry route); for lane_block
     "any" (a random lane of a multi-lane edge, of ``edges`` when given) or a lane id ("4_0"). ``edges``
-    (vehicle faults and lane_block): strike only vehicles or lanes on these edges of the network - where the fault is
-    counterable, e.g. the bottleneck's two-lane edge "4" before its last merge; empty = any edge.
+    (vehicle faults and lane_block): strike only vehicles or lanes on these edges of the network -
+    where the fault is counterable, e.g. the bottleneck's two-lane edge "4" before its last merge;
+    empty = any edge.
     ``probability``: chance that the fault happens in an episode (drawn from the episode seed).
     Kind parameters: ``decel`` (hard_brake and stall: the braking to a standstill, m/s^2),
     ``speed_factor`` (aggressive_driver: commanded speed / lane limit), ``multiplier`` (demand_surge,
@@ -238,7 +239,7 @@ class FaultSpec:
     start: float = 0.0  # s
     start_window: tuple[float, ...] = ()  # (earliest, latest) s, overrides `start`
     target: str = "any"
-    edges: tuple[str, ...] = ()  # vehicle faults: pick only vehicles on these edges (network edge ids); () = any
+    edges: tuple[str, ...] = ()  # vehicle faults, lane_block: strike only on these edges (network edge ids); () = any
     probability: float = 1.0
     decel: float = 7.5  # m/s^2
     speed_factor: float = 1.3

@@ -318,25 +318,11 @@ def target_problem(cfg: ScenarioConfig) -> str | None:
     vehicles = None
     for i, f in enumerate(cfg.faults):
         where, t = f"faults[{i}] ({f.kind}): target {f.target!r}", f.target
-        edge_ids = sorted(e["id"] for e in spec.edges if e["id"] not in spec.exits)
-        wrong = [e for e in f.edges if e not in edge_ids]
+        problem = _placement_problem(i, f, spec)
+        if problem:
+            return problem
         if f.kind == "lane_block":
-            lanes = multi_lanes(spec)
-            pool = [lane for e, ls in lanes.items() if not f.edges or e in f.edges for lane in ls]
-            if not wrong and not pool:
-                return (f"faults[{i}] (lane_block): no multi-lane edge{' among edges' if f.edges else ''} in this "
-                        f"network to close a lane of (multi-lane edges: {sorted(lanes) or 'none'})")
-            if not wrong and t != "any" and t not in pool:
-                return (f"{where} is not a lane of a multi-lane edge{_close(t, pool)}; use 'any' or one of "
-                        f"{', '.join(pool[:8])}")
-            if not wrong:
-                continue
-        if wrong or (f.edges and f.kind not in VEHICLE_FAULTS):
-            if wrong:
-                return (f"faults[{i}] ({f.kind}): edges {wrong!r} {'is' if len(wrong) == 1 else 'are'} not a "
-                        f"non-exit edge of this network{_close(wrong[0], edge_ids)}; use some of {edge_ids}")
-            return (f"faults[{i}] ({f.kind}): edges applies to vehicle faults and lane_block only "
-                    f"({', '.join(VEHICLE_FAULTS)}, lane_block)")
+            continue
         if f.kind in VEHICLE_FAULTS:
             vehicles = vehicles or _vehicle_ids(cfg, spec)
             rules = ("any", "human") if f.kind == "aggressive_driver" else ("any", "human", "cav")
@@ -363,6 +349,28 @@ def target_problem(cfg: ScenarioConfig) -> str | None:
                 return f"{where} matches no entry with an inflow{_close(t, names)}; use one of {', '.join(names)}"
         if f.kind == "sensor_noise" and t not in ("any", "all"):
             return f"{where}: sensor noise acts on every vehicle; use 'any' or 'all'"
+    return None
+
+
+def _placement_problem(i: int, f: FaultSpec, spec: NetworkSpec) -> str | None:
+    """Why fault ``i``'s ``edges`` (or a lane_block's target) match nothing in the network, else None."""
+    edge_ids = sorted(e["id"] for e in spec.edges if e["id"] not in spec.exits)
+    wrong = [e for e in f.edges if e not in edge_ids]
+    if wrong:
+        return (f"faults[{i}] ({f.kind}): edges {wrong!r} {'is' if len(wrong) == 1 else 'are'} not a non-exit "
+                f"edge of this network{_close(wrong[0], edge_ids)}; use some of {edge_ids}")
+    if f.edges and f.kind not in (*VEHICLE_FAULTS, "lane_block"):
+        return f"faults[{i}] ({f.kind}): edges applies to {', '.join(VEHICLE_FAULTS)} and lane_block only"
+    if f.kind != "lane_block":
+        return None
+    lanes = multi_lanes(spec)
+    pool = [lane for e, ls in lanes.items() if not f.edges or e in f.edges for lane in ls]
+    if not pool:
+        return (f"faults[{i}] (lane_block): no multi-lane edge{' among edges' if f.edges else ''} in this network "
+                f"to close a lane of (multi-lane edges: {sorted(lanes) or 'none'})")
+    if f.target != "any" and f.target not in pool:
+        return (f"faults[{i}] (lane_block): target {f.target!r} is not a lane of a multi-lane edge"
+                f"{_close(f.target, pool)}; use 'any' or one of {', '.join(pool[:8])}")
     return None
 
 
