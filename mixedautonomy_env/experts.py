@@ -148,11 +148,16 @@ class BottleneckExpert(Expert):
 FAMILY_PARAMS: dict[str, dict[str, float]] = {"merge": {"cruise_mps2": 1.5, "restart_mps2": 1.5}}
 
 
+def make_expert(family: str, max_accel: float, max_decel: float, min_green_s: float = 8.0) -> Expert:
+    """The expert of a family: :class:`BottleneckExpert` for the bottleneck, else :class:`Expert` with
+    :data:`FAMILY_PARAMS`; action bounds in m/s^2, the lights' minimum green in s."""
+    if family == "bottleneck":
+        return BottleneckExpert(max_accel=max_accel, max_decel=max_decel)
+    params = ExpertParams(min_green_s=min_green_s, **FAMILY_PARAMS.get(family, {}))
+    return Expert(params, max_accel=max_accel, max_decel=max_decel)
+
+
 def expert_for(env) -> Expert:
-    """The expert for an env: :class:`BottleneckExpert` for the bottleneck family, else :class:`Expert`
-    (its lights' minimum green, :data:`FAMILY_PARAMS`); both with the env's action bounds."""
+    """The expert for an env (:func:`make_expert`): its family, action bounds and lights' minimum green."""
     c = env.config.control
-    if env.config.family == "bottleneck":
-        return BottleneckExpert(max_accel=c.max_accel, max_decel=c.max_decel)
-    params = ExpertParams(min_green_s=c.min_green, **FAMILY_PARAMS.get(env.config.family, {}))
-    return Expert(params, max_accel=c.max_accel, max_decel=c.max_decel)
+    return make_expert(env.config.family, c.max_accel, c.max_decel, c.min_green)

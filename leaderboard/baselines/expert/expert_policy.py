@@ -1,15 +1,17 @@
-"""The expert reference as a leaderboard submission: ``mixedautonomy_env.experts.Expert`` behind the
-scorer's protocol (``make_policy(spec)``, ``reset(episode)``, ``act(observations, present)``)."""
+"""The expert reference as a leaderboard submission: the family's expert
+(``mixedautonomy_env.experts.make_expert``, the one ``pz-eval --algo expert`` and the headroom
+benchmark run) behind the scorer's protocol (``make_policy(spec)``, ``reset(episode)``,
+``act(observations, present)``)."""
 
 import numpy as np
 
-from mixedautonomy_env.experts import Expert
+from mixedautonomy_env.experts import make_expert
 
 
 class ExpertPolicy:
     def __init__(self, spec):
         low, high = spec["accel_bounds"]
-        self.expert = Expert(max_accel=high, max_decel=-low)
+        self.expert = make_expert(spec["family"], max_accel=high, max_decel=-low)
 
     def reset(self, episode):
         pass
