@@ -162,11 +162,12 @@ def test_actor_trains_on_controlled_steps_and_critic_on_every_step(tmp_path, bat
 
 
 def test_kl_early_stopping_stops_the_actor_and_lowers_its_rate(tmp_path, batch):
-    trainer = _trainer(tmp_path, kl_target=1e-9, minibatch=16, epochs=3)
+    trainer = _trainer(tmp_path, kl_target=1e-6, minibatch=16, epochs=3)  # above float32 rounding (~1e-7)
     lr = trainer.optim.param_groups[0]["lr"]
     seen = _record_losses(trainer)
     stats = trainer.update(batch.clone())
-    # the first step starts at the collecting policy (KL ~ 0); the next minibatch sees KL > 1e-9
+    # the first step starts at the collecting policy (KL ~ 0, float32 rounding); the next minibatch sees
+    # KL > 1e-6
     assert stats["actor_updates"] == 1 and stats["kl_stop_epoch"] == 1 and len(seen["actor"]) == 2
     n_all = batch.batch_size.numel()
     assert sum(td.batch_size.numel() for td in seen["critic"]) == 3 * n_all, "the critic keeps its epochs"

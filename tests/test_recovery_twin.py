@@ -96,7 +96,8 @@ def test_twin_cache_is_bounded(make_env, monkeypatch):
     ("figure_eight_1", {"kind": "stall", "start": 5.0, "duration": 15.0}, 10.0),  # a stop: 15 s to be detected
 ])
 def test_window_closes_once_back_near_the_twin(sid, fault, bound, make_env):
-    env = make_env(sid, horizon=300, faults=[fault], **NEVER)
+    below = {"demand": {"inflow": 1200.0}} if sid.startswith("merge") else {}  # near capacity a queue stays
+    env = make_env(sid, horizon=300, faults=[fault], **NEVER, **below)
     mean, _, infos = run(env, seed=0)
     cfg, dt = env.config.recovery, env.config.step_length
     (window,) = env.recovery_windows

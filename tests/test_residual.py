@@ -55,8 +55,9 @@ def test_zero_residual_is_exactly_the_no_recovery_run(make_env, sid):
 @pytest.mark.parametrize(("sid", "seed", "max_gap", "mean_gap"),
                          [("figure_eight_1", 0, 0.3, 0.03), ("merge_1", 1, 3.0, 0.03)])
 def test_tiny_residual_tracks_the_no_recovery_run(make_env, sid, seed, max_gap, mean_gap):
-    none = rollout(make_env, sid, 0.0, seed, **{"control.actions": "never"})
-    tiny = rollout(make_env, sid, 1e-3, seed)
+    quiet = {"human.accel_noise": 0.0}  # Flow's human noise (figure eight) amplifies any change; this is about IDM
+    none = rollout(make_env, sid, 0.0, seed, **{"control.actions": "never"}, **quiet)
+    tiny = rollout(make_env, sid, 1e-3, seed, **quiet)
     worst, mean = cav_speed_gap(none, tiny)
     print(f"{sid} seed {seed}: residual 1e-3 m/s^2 vs none: max {worst:.4f} m/s, mean {mean:.5f} m/s")
     assert worst < max_gap and mean < mean_gap
