@@ -1312,6 +1312,29 @@ def _as_records(rep: Report, system: str, variant: str) -> list[dict]:
     return [{"scenario": variant, "seed": s, **m} for s, m in rep.results.get((system, variant), {}).items()]
 
 
+def recovered_table(rep: Report) -> Table:
+    """Suite v5's score per variant: each system's recovered share of ``fault_delay_vh`` against no
+    recovery (``leaderboard.stats.summarise``: IQM with a stratified-bootstrap 95% interval, P(> none),
+    counted seeds; crashes beside it)."""
+    from leaderboard.stats import summarise
+
+    table = Table("recovered_share", "Recovered share of the faults' delay (suite v5)",
+                  "Per seed 1 - fault_delay_vh(system) / fault_delay_vh(none) (vehicle-hours lost against the "
+                  "fault-free twin); seeds where no recovery lost under 1% of the twin's vehicle-hours are left out. "
+                  "IQM over the counted seeds with a stratified-bootstrap 95% interval; P(>none) paired per seed.")
+    for variant in rep.plan.variants:
+        none = {variant: rep.results.get(("none", variant), {})}
+        for system in [s for s in rep.systems if s != "none"] if none[variant] else ():
+            r = summarise({variant: rep.results.get((system, variant), {})}, none)
+            lo, hi = r["ci"]
+            table.add({"variant": variant, "system": system, "recovered IQM [95% CI]":
+                       f"{_f(r['iqm'], 3)} [{_f(lo, 3)}, {_f(hi, 3)}]", "P(>none)": _f(r["p_vs_none"], 3),
+                       "seeds": str(r["counted"]), "crashes - none": _fd(r["crash_diff"])},
+                      {"variant": variant, "system": system, "iqm": r["iqm"], "lo": lo, "hi": hi,
+                       "p_vs_none": r["p_vs_none"], "counted": r["counted"], "crash_diff": r["crash_diff"]})
+    return table
+
+
 def claims_table(rep: Report) -> Table:
     p = rep.plan
     table = Table("claims", "The paper's claims on our suite",
@@ -1387,6 +1410,7 @@ def write_report(plan: Plan, out: Path) -> str:
         comparison_table(rep, "table12_rq3_emissions", "Table 12: RQ3 emissions and fuel per variant", plan.variants,
                          ("co2_g_per_km", "fuel_ml_per_km"), cmp_note + " SUMO's HBEFA4 model, per vehicle-km."),
         equity_table(rep),
+        recovered_table(rep),
     ]
     folder = out / "tables"
     for t in tables:

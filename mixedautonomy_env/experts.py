@@ -142,10 +142,12 @@ class BottleneckExpert(Expert):
                                       restart_mps2=b.restart_mps2, cruise_mps2=0.0), max_accel, max_decel)
 
 
-# Per-family changes to ExpertParams. Merge (suite v5, set on merge_1 seeds 0-7, never the evaluation
-# seeds): restarting and cruising at the merge's whole action bound (1.5 m/s^2) discharges a stall's
-# queue faster; recovered share 0.22 against 0.17 with the defaults.
-FAMILY_PARAMS: dict[str, dict[str, float]] = {"merge": {"cruise_mps2": 1.5, "restart_mps2": 1.5}}
+# Per-family changes to ExpertParams (suite v5, set on tuning seeds 0-7, never the evaluation seeds):
+# restarting and cruising at the family's whole action bound discharges a stall's queue faster (merge:
+# 1.5 m/s^2, recovered share 0.22 against 0.17 with the defaults, merge_1) and drives the distance a
+# stall cost back on the ring (figure eight: 3 m/s^2, 0.47 against 0.30, figure_eight_1).
+FAMILY_PARAMS: dict[str, dict[str, float]] = {"merge": {"cruise_mps2": 1.5, "restart_mps2": 1.5},
+                                              "figure_eight": {"cruise_mps2": 3.0, "restart_mps2": 3.0}}
 
 
 def make_expert(family: str, max_accel: float, max_decel: float, min_green_s: float = 8.0) -> Expert:

@@ -17,7 +17,7 @@ from agents import study
 
 TABLES = ("table01_07_variants", "table04_rq1_overall", "table05_nsr", "table06_rq1_seen", "table08_rq2_unseen",
           "table09_preservation", "table10_rq2_overall", "table11_ttest", "table12_rq3_emissions",
-          "table_fig10_equity_speed_cv")
+          "table_fig10_equity_speed_cv", "recovered_share")
 MARKS = {"held", "not held", "contradicted", "n/a"}
 
 # The smallest study that still compares both algos with both references: one family, one seen and one
@@ -119,6 +119,10 @@ def test_tiny_study_end_to_end_then_resume_repeats_nothing(tmp_path, capsys):
     records = [json.loads(line) for line in (out / "eval/figure_eight_unseen/ppo__figure_eight_1__s0.jsonl")
                .read_text().splitlines()]
     assert [r["seed"] for r in records] == [10000, 10001] and {r["algo"] for r in records} == {"ppo"}
+
+    with (out / "tables" / "recovered_share.csv").open() as f:
+        shares = {(row["variant"], row["system"]) for row in csv.DictReader(f)}
+    assert shares == {(v, s) for v in ("figure_eight_1", "figure_eight_unseen") for s in ("expert", "ppo", "ppo-attn")}
 
     with (out / "claims.csv").open() as f:
         claims = {row["key"]: row for row in csv.DictReader(f)}
