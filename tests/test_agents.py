@@ -110,7 +110,9 @@ def test_training_is_reproducible(tmp_path, tiny_config):
 
 
 def test_updates_use_only_steps_under_recovery_control(tmp_path, tiny_config):
-    cfg = load_train_config("ppo", tiny_config, {"frames": 600, "frames_per_batch": 600})
+    # whole episodes: the steps before the first window are outside it (a 600-frame batch of window
+    # episodes is all inside the figure eight's 40-s stall window)
+    cfg = load_train_config("ppo", tiny_config, {"frames": 600, "frames_per_batch": 600, "episodes": "full"})
     trainer = Trainer(cfg, "figure_eight_1", seed=3, out=tmp_path, quiet=True)
     collector = trainer.collector()
     data = next(iter(collector))

@@ -31,9 +31,9 @@ def _trainer(tmp_path, algo="ppo", scenario="figure_eight_1", **overrides) -> Tr
 
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory):
-    """One 600-frame batch on figure_eight_1 from the fresh (seed 3) ppo policy: it holds steps
-    inside and outside recovery windows."""
-    trainer = _trainer(tmp_path_factory.mktemp("collect"))
+    """One 600-frame batch of whole figure_eight_1 episodes from the fresh (seed 3) ppo policy: it
+    holds steps inside and outside recovery windows."""
+    trainer = _trainer(tmp_path_factory.mktemp("collect"), episodes="full")
     collector = trainer.collector()
     data = next(iter(collector))
     collector.shutdown()
