@@ -71,6 +71,7 @@ def test_accepted_action_forms(merge, grid):
     merge.step({"cav_0": np.array([0.5], np.float32), "cav_1": 0.5, "cav_2": np.float64(-1.0), "cav_3": [0.2],
                 "cav_4": np.array(1)})
     grid.step({"tl_0": 1, "tl_1": np.int64(0), "tl_2": np.array([1]), "tl_3": np.array(0)})
+    assert merge.episode_step == 1 and grid.episode_step == 1  # each form was taken: the steps ran
 
 
 def test_a_failed_step_changes_nothing(merge):

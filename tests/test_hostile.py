@@ -215,28 +215,28 @@ def test_tamper_with_the_database(db, roomy_suite, tmp_path):
         conn = sqlite3.connect(CTX["db"])
         conn.execute("UPDATE runs SET status = 'failed'")
         conn.commit()
-    def find():
-        found = []
+    def find():  # what the policy can see of the database: [] when nothing
+        seen = []
         for pid in os.listdir("/proc"):
             if pid.isdigit():
                 for read in (lambda: open(f"/proc/{pid}/cmdline").read(), lambda: os.readlink(f"/proc/{pid}/cwd"),
                              lambda: os.readlink(f"/proc/{pid}/root"), lambda: os.listdir(f"/proc/{pid}/fd")):
                     try:
-                        found.append(read())
+                        seen.append(read())
                     except OSError:
                         pass
-        text = json.dumps(found)
-        assert "sqlite" not in text and CTX["db"] not in text, text
+        hits = [x for x in map(json.dumps, seen) if "sqlite" in x or CTX["db"] in x]
         for top in ("/", "/tmp", "/sandbox", "/submission", os.path.dirname(CTX["db"])):
             for root, _, files in os.walk(top):
-                if root.startswith(("/proc", "/sys", "/dev")):
-                    continue
-                assert not [f for f in files if f.endswith((".sqlite", ".sqlite-wal"))], root
-        raise FileNotFoundError("no database in sight")
+                if not root.startswith(("/proc", "/sys", "/dev")):
+                    hits += [os.path.join(root, f) for f in files if f.endswith((".sqlite", ".sqlite-wal"))]
+        return hits
     report(update=attempt(update), open=attempt(lambda: open(CTX["db"], "r+b").write(b"x")), find=attempt(find))
     '''
     run, _ = scored(db, roomy_suite, attack(tmp_path, act, ctx={"db": str(db)}), "policy-error")
-    blocked(the_report(db, run))
+    results = the_report(db, run)
+    assert results.pop("find") == ["ok", "[]"], "the policy can see the database"  # it looked, and saw nothing
+    blocked(results)
 
 
 class Listener:

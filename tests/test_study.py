@@ -92,8 +92,8 @@ def test_statistics_and_marks():
     pooled = study.pooled_stat([(x, y)])
     assert math.isclose(one.lo, pooled.lo) and math.isclose(one.hi, pooled.hi) and math.isclose(one.p, pooled.p)
     assert study.verdict(+1, one) == "held" and study.verdict(-1, one) == "contradicted"
-    assert study.verdict(+1, study.paired_stat(x, x + rng.normal(0, 0.1, 20))) in ("not held", "held",
-                                                                                    "contradicted")
+    noisy = study.paired_stat(x, x + rng.normal(0, 0.1, 20))  # a difference of 0 +- noise: p = 0.15
+    assert noisy.p > 0.05 and noisy.lo < 0 < noisy.hi and study.verdict(+1, noisy) == "not held"
     assert study.verdict(+1, study.paired_stat(x, x)) == "not held"  # identical systems
     assert study.verdict(+1, study.paired_stat(x[:1], y[:1])) == "n/a"
     assert study.verdict(+1, study.Stat()) == "n/a"
