@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leaderboard.stats import MIN_COST, Episodes, mean_metric, summarise
+from leaderboard.stats import MIN_COST, Episodes, mean_metric, paired_t, summarise
 from mixedautonomy_env.metrics import METRICS
 
 
@@ -60,10 +60,9 @@ def compare(new: list[dict], ref: list[dict], metrics: tuple[str, ...] = tuple(M
     """Per metric: ``new``, ``ref`` (means), ``change_pct``, ``t``, ``p`` (paired t-test), ``n`` pairs.
 
     Also ``throughput_improvement_pct`` (eq. 13: outflow) and ``flow_equity_pct`` (eq. 15:
-    inflow_new / inflow_ref x 100). Pairs where either value is NaN are left out of that metric.
+    inflow_new / inflow_ref x 100). Pairs where either value is NaN are left out of that metric; the
+    test is :func:`leaderboard.stats.paired_t` (identical values: t 0, p 1; fewer than 2 pairs: NaN).
     """
-    from scipy import stats
-
     pairs = pair_records(new, ref)
     out: dict[str, dict] = {}
     for m in metrics:
@@ -74,11 +73,8 @@ def compare(new: list[dict], ref: list[dict], metrics: tuple[str, ...] = tuple(M
         row = {"new": float(a.mean()) if len(a) else math.nan, "ref": float(b.mean()) if len(b) else math.nan,
                "n": int(ok.sum())}
         row["change_pct"] = _pct(row["new"], row["ref"])
-        if len(a) >= 2 and not np.allclose(a, b):
-            test = stats.ttest_rel(a, b)
-            row["t"], row["p"] = float(test.statistic), float(test.pvalue)
-        else:
-            row["t"], row["p"] = math.nan, math.nan
+        test = paired_t(a, b)
+        row["t"], row["p"] = test.t, test.p
         out[m] = row
     summary = {"throughput_improvement_pct": out["outflow_vph"]["change_pct"] if "outflow_vph" in out else math.nan,
                "flow_equity_pct": 100.0 * out["inflow_vph"]["new"] / out["inflow_vph"]["ref"]

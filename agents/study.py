@@ -69,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from leaderboard.stats import paired_t
 from mixedautonomy_env.scaleout import ScaleOutError
 
 ALGOS = ("ppo-attn", "ppo")
@@ -930,25 +931,16 @@ def paired_arrays(a: dict[int, dict[str, float]] | None, b: dict[int, dict[str, 
 
 
 def paired_stat(x: np.ndarray, y: np.ndarray) -> Stat:
-    """Paired difference x - y: 95% t-interval and paired t-test (p 1 where every difference is 0)."""
-    from scipy import stats
-
+    """Paired difference x - y: 95% t-interval and paired t-test (:func:`leaderboard.stats.paired_t`:
+    p 1 where every difference is 0, 0 where every difference is the same non-zero value)."""
     n = len(x)
     if n == 0:
         return Stat()
-    d = x - y
-    st = Stat(n=n, mean_a=float(x.mean()), mean_b=float(y.mean()), diff=float(d.mean()))
-    if n < 2:
-        return st
-    st.sd = float(d.std(ddof=1))
-    if st.sd > 0:
-        se = st.sd / math.sqrt(n)
-        half = float(stats.t.ppf(0.975, n - 1) * se)
-        st.t = st.diff / se
-        st.p = float(2 * stats.t.sf(abs(st.t), n - 1))
-    else:
-        half, st.p = 0.0, 1.0 if st.diff == 0 else 0.0
-    st.lo, st.hi = st.diff - half, st.diff + half
+    pt = paired_t(x, y)
+    st = Stat(n=n, mean_a=float(x.mean()), mean_b=float(y.mean()), diff=pt.diff)
+    if n >= 2:
+        st.sd, st.lo, st.hi, st.p = pt.sd, pt.lo, pt.hi, pt.p
+        st.t = pt.t if pt.sd > 0 else math.nan
     return st
 
 

@@ -63,19 +63,17 @@ def run_block(scenario: str, controller: str, seeds: list[int]) -> list[dict]:
 
 
 def paired(rows: list[dict], scenario: str, controller: str, metric: str) -> tuple[float, float, float, float, int]:
-    """(mean, diff from none, half-width of its 95% interval, p-value, n) over seeds both have."""
+    """(mean, diff from none, half-width of its 95% interval, p-value, n) over seeds both have
+    (:func:`leaderboard.stats.paired_t`)."""
+    from leaderboard.stats import paired_t
+
     by = {(r["controller"], r["seed"]): r.get(metric) for r in rows if r["scenario"] == scenario}
     seeds = sorted(s for (c, s) in by if c == controller and (("none", s) in by))
     a = np.array([by[(controller, s)] for s in seeds], float)
     b = np.array([by[("none", s)] for s in seeds], float)
     ok = np.isfinite(a) & np.isfinite(b)
-    a, b = a[ok], b[ok]
-    if len(a) < 2:
-        return (float(a.mean()) if len(a) else math.nan, math.nan, math.nan, math.nan, len(a))
-    d = a - b
-    half = stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / math.sqrt(len(d)) if d.std() > 0 else 0.0
-    p = stats.ttest_rel(a, b).pvalue if d.std() > 0 else 1.0
-    return float(a.mean()), float(d.mean()), float(half), float(p), len(d)
+    test = paired_t(a[ok], b[ok])
+    return (float(a[ok].mean()) if ok.any() else math.nan), test.diff, test.hi - test.diff, test.p, test.n
 
 
 def _episodes(rows: list[dict], scenario: str, controller: str) -> dict[str, dict[int, dict]]:
@@ -96,7 +94,7 @@ def fault_cost(rows: list[dict], scenario: str, metric: str) -> tuple[float, flo
 
 def recovered(rows: list[dict], scenario: str, controller: str) -> tuple[float, float, float, float, float, int]:
     """(IQM, CI low, CI high, mean, p of the paired delay t-test, counted seeds) of the recovered share."""
-    from leaderboard.stats import recovered_by_seed, recovered_share, stratified_bootstrap
+    from leaderboard.stats import paired_t, recovered_by_seed, recovered_share, stratified_bootstrap
 
     none = _episodes(rows, scenario, "none")
     share = recovered_share(_episodes(rows, scenario, controller), none)
@@ -107,7 +105,7 @@ def recovered(rows: list[dict], scenario: str, controller: str) -> tuple[float, 
     seeds = sorted(recovered_by_seed(_episodes(rows, scenario, controller), none).get(scenario, {}))
     a = np.array([_episodes(rows, scenario, controller)[scenario][s]["fault_delay_vh"] for s in seeds])
     b = np.array([none[scenario][s]["fault_delay_vh"] for s in seeds])
-    p = float(stats.ttest_rel(a, b).pvalue) if np.std(a - b) > 0 else 1.0
+    p = paired_t(a, b).p
     return point, lo, hi, float(values.mean()), p, len(values)
 
 

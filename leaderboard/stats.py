@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -150,6 +151,44 @@ def summarise(system: Episodes, none: Episodes, reps: int = 2000, seed: int = 0)
             "crashes": mean_metric(system, "crashes"), "crash_diff": crash_difference(system, none),
             "fault_delay_vh": mean_metric(system, "fault_delay_vh"),
             "nominal_gain_vh": mean_metric(system, "nominal_gain_vh")}
+
+
+@dataclass(frozen=True)
+class PairedT:
+    """A paired comparison a - b: ``n`` pairs, the mean difference ``diff`` with its 95% t-interval
+    [``lo``, ``hi``], the SD of the differences ``sd``, and the two-sided paired t-test's ``t``, ``p``."""
+
+    n: int = 0
+    diff: float = math.nan
+    lo: float = math.nan
+    hi: float = math.nan
+    sd: float = math.nan
+    t: float = math.nan
+    p: float = math.nan
+
+
+def paired_t(a: np.ndarray, b: np.ndarray) -> PairedT:
+    """The paired t-test and 95% t-interval of ``a - b`` (the one used by ``agents.compare``, pz-study
+    and ``benchmarks/headroom.py``). Pairs where either value is NaN are left out.
+
+    With fewer than 2 pairs only ``n`` and ``diff`` are set. When every difference is the same (SD 0)
+    the interval is that value and ``p`` is 1 if it is 0 (identical systems) and 0 otherwise (a
+    shift on every pair), with ``t`` 0 or +-inf. Needs scipy (the ``agents`` extra)."""
+    from scipy import stats
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    d = a[ok] - b[ok]
+    n = len(d)
+    if n < 2:
+        return PairedT(n=n, diff=float(d.mean()) if n else math.nan)
+    diff, sd = float(d.mean()), float(d.std(ddof=1))
+    if sd == 0:
+        return PairedT(n, diff, diff, diff, 0.0, 0.0 if diff == 0 else math.copysign(math.inf, diff),
+                       1.0 if diff == 0 else 0.0)
+    se = sd / math.sqrt(n)
+    half, t = float(stats.t.ppf(0.975, n - 1) * se), diff / se
+    return PairedT(n, diff, diff - half, diff + half, sd, t, float(2 * stats.t.sf(abs(t), n - 1)))
 
 
 def iqm(values: np.ndarray) -> float:

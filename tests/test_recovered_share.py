@@ -3,6 +3,8 @@ pinned against answers computed by hand (leaderboard.stats)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -108,3 +110,21 @@ def test_bootstrap_interval_contains_the_point_and_is_deterministic():
     assert first["iqm"] == pytest.approx(iqm(np.concatenate(list(recovered_share(entry, none).values()))))
     assert summarise(entry, none, reps=1000, seed=3) == first, "same rng seed, same interval"
     assert summarise(entry, none, reps=1000, seed=4)["ci"] != first["ci"], "the interval comes from the resamples"
+
+
+def test_paired_t_matches_scipy_and_states_its_zero_variance_rule():
+    from scipy import stats as sp
+
+    from leaderboard.stats import paired_t
+
+    a, b = np.array([3.0, 5.0, 4.0, 8.0, np.nan]), np.array([1.0, 4.0, 4.5, 5.0, 2.0])
+    got, ref = paired_t(a, b), sp.ttest_rel(a[:4], b[:4])  # the NaN pair is left out
+    half = sp.t.ppf(0.975, 3) * np.std(a[:4] - b[:4], ddof=1) / 2
+    assert got.n == 4 and got.diff == pytest.approx(1.375)
+    assert got.t == pytest.approx(ref.statistic) and got.p == pytest.approx(ref.pvalue)
+    assert (got.lo, got.hi) == pytest.approx((1.375 - half, 1.375 + half))
+    same, shifted = paired_t(a[:4], a[:4]), paired_t(a[:4] + 1, a[:4])
+    assert (same.p, same.t, same.lo, same.hi) == (1.0, 0.0, 0.0, 0.0)
+    assert (shifted.p, shifted.t, shifted.lo) == (0.0, math.inf, 1.0)
+    one = paired_t(a[:1], b[:1])
+    assert one.n == 1 and one.diff == 2.0 and math.isnan(one.p) and math.isnan(one.lo)
