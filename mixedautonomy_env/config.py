@@ -118,11 +118,18 @@ class GridNetwork:
 
 @dataclass(frozen=True)
 class BottleneckNetwork:
-    """Flow's Bay Bridge bottleneck: lanes narrow twice (4S -> 2S -> S in Flow)."""
+    """Flow's Bay Bridge bottleneck: lanes narrow twice (4S -> 2S -> S in Flow).
+
+    ``meter_gap`` > 0 adds a ramp meter: a traffic light across every lane of edge 3, that many m
+    before the first lane drop (edge 3 ends there; a short edge ``3_meter`` runs on to the drop). Its
+    programme is green for good, so with no agent acting it changes nothing; the light agent may
+    close it (``families.bottleneck``). 0: no meter (Flow's benchmarks: ``disable_ramp_metering``).
+    """
 
     lanes: tuple[int, int, int] = (4, 2, 1)  # lanes on edges 1-3, on edge 4, on edge 5
     lengths: tuple[float, float, float, float, float] = (100.0, 310.0, 140.0, 280.0, 155.0)  # m
     speed_limit: float = 23.0  # m/s
+    meter_gap: float = 0.0  # m before the end of edge 3; 0 = no meter
 
 
 Network = FigureEightNetwork | MergeNetwork | GridNetwork | BottleneckNetwork
@@ -627,6 +634,8 @@ def _geometry_checks(net: Network) -> list[tuple[bool, str]]:
     if isinstance(net, BottleneckNetwork):
         out += [(n >= 1, f"network.lanes[{i}] must be >= 1, got {n}") for i, n in enumerate(net.lanes)]
         out += [(x > 0, f"network.lengths[{i}] must be > 0 m, got {x:g}") for i, x in enumerate(net.lengths)]
+        out.append((0 <= net.meter_gap <= net.lengths[2] - 10, f"network.meter_gap must be 0 (no meter) or up to "
+                    f"network.lengths[2] - 10 = {net.lengths[2] - 10:g} m, got {net.meter_gap:g}"))
     if isinstance(net, FigureEightNetwork):
         out.append((net.resolution >= 2, f"network.resolution must be >= 2 shape points, got {net.resolution}"))
     if isinstance(net, MergeNetwork):

@@ -11,7 +11,9 @@ only departs from nominal where its rule fires.
   incoming queues as the pressure; the outgoing links are short exits or the next light's queue,
   which the observation does not show): extend the green while its direction has at least the other
   direction's queue, end it (after the minimum green) once the red direction's queue exceeds the
-  green one's by ``switch_margin`` vehicles.
+  green one's by ``switch_margin`` vehicles - never while its time in state reads the observation's
+  cap (``STALE_S``): that is a failed light, or one released this step, whose reading would end the
+  green its programme has just resumed (this cost the grid expert 0.56 of a signal failure's delay).
 * CAVs: **incident-aware slow-down** - a CAV closing fast on a slow or stopped leader brakes early and
   smoothly (so the queue upstream of a stall or crash forms without hard braking or secondary
   crashes) - **queue restart**, a CAV whose leader pulls away from a standstill starts at once
@@ -19,12 +21,13 @@ only departs from nominal where its rule fires.
   residual that closes gaps faster than IDM (the env's safety envelope bounds it).
 
 * Bottleneck (:class:`BottleneckExpert`, chosen by :func:`expert_for` for the bottleneck family): the
-  CAV rules above **without** assertive cruising - incident-aware early braking and queue restart only
-  (Yuan et al.'s discharge-from-congestion argument: a CAV leaves a queue at once when its leader
-  moves). Cruising, upstream metering (Flow's ALINEA meter / Vinitsky et al.'s AVs holding the inflow
-  at standstill) and gap keeping were tried and won back nothing measurable at 10-15% CAVs with lane
-  changers (held CAVs are passed; on the unseen 6-lane variant holding cost 0.4-1.0 of the fault's
-  cost), so the bottleneck expert leaves the capacity drop alone rather than deepen it.
+  **ramp meter** across the four lanes before the first lane drop closes while the stretch after the
+  drop is congested and opens once it flows (bang-bang occupancy control, a fast-updating ALINEA),
+  so the queue that a stall leaves behind the last merge drains and the merges leave Flow's capacity
+  drop; the CAVs keep the rules above **without** assertive cruising - incident-aware early braking
+  and queue restart (Yuan et al.'s discharge-from-congestion argument). CAV-only metering (Flow's AVs
+  holding the inflow, Vinitsky et al.) won back nothing at 10-15% CAVs with lane changers (held CAVs
+  are passed), hence the meter (``benchmarks/meter_emulation.py``, ``docs/suite_v5.md``).
 
 Parameters were set by hand on seeds 0-9 (never on the evaluation seeds 1000-1049); the bottleneck's
 on seeds 0-19.
@@ -40,6 +43,7 @@ from mixedautonomy_env.lights import END_GREEN, EXTEND, FOLLOW
 from mixedautonomy_env.observations import CAV_FEATURES, GAP_SCALE, LIGHT_FEATURES, QUEUE_SCALE, SPEED_SCALE, TIME_SCALE
 
 _CAV = {name: i for i, name in enumerate(CAV_FEATURES)}
+STALE_S = 59.0  # s: a light's time in state reads at most TIME_SCALE (60 s); at the cap it is stale
 _TL = {name: i for i, name in enumerate(LIGHT_FEATURES)}
 
 
@@ -90,7 +94,8 @@ class Expert:
         shown = obs[:, _TL["time_in_state"]] * TIME_SCALE
         act = np.full(len(obs), FOLLOW, np.int64)
         act[(mine > 0) & (mine >= other)] = EXTEND
-        act[(other > mine + p.switch_margin_veh) & (shown >= p.min_green_s)] = END_GREEN
+        fresh = shown < STALE_S  # a reading at the cap is a failed light, or one released this step
+        act[(other > mine + p.switch_margin_veh) & (shown >= p.min_green_s) & fresh] = END_GREEN
         act[obs[:, _TL["yellow"]] > 0.5] = FOLLOW
         return act
 
@@ -120,17 +125,22 @@ class BottleneckParams:
     brake_mps2: float = 1.0  # residual deceleration of early braking (m/s^2)
     restart_gap_m: float = 8.0  # a stopped CAV restarts at once when its leader is this far and moving
     restart_mps2: float = 1.0  # residual acceleration of a restart (m/s^2)
+    meter_close_mps: float = 10.0  # the meter closes while the mean speed after the first drop is below this (m/s)
+    meter_open_mps: float = 15.0  # ... and opens once it is back above this (m/s)
+    meter_red_s: float = 60.0  # the longest red the meter holds at a time (s)
+    meter_green_s: float = 8.0  # the shortest green before it may close again (s)
 
 
 class BottleneckExpert(Expert):
-    """The bottleneck family's expert: incident-aware early braking and queue restart (Yuan et al.:
-    discharge rises with the speed inside congestion, so a CAV leaves a queue as soon as its leader
-    moves), zero residual otherwise - no assertive cruising and no metering.
+    """The bottleneck family's expert: the ramp meter's bang-bang rule (:meth:`light_actions`), and
+    CAVs that brake early and restart at once (Yuan et al.: discharge rises with the speed inside
+    congestion, so a CAV leaves a queue as soon as its leader moves), zero residual otherwise.
 
-    Flow's ALINEA meter and Vinitsky et al.'s inflow holding (CAVs upstream at standstill while the
-    merge is jammed) need CAVs across every lane; at 10% (15% unseen) CAVs with lane-changing humans
-    the held CAVs are passed: holds won back nothing on bottleneck_1 and deepened the drop on the unseen
-    variant (seeds 0-19), so this expert does not hold.
+    The CAVs do not hold the inflow: at 10% (15% unseen) CAVs with lane-changing humans held CAVs are
+    passed; holds won back nothing on bottleneck_1 and deepened the drop on the unseen variant (seeds
+    0-19). The meter's thresholds were set on bottleneck_1's seeds 0-19 (share mean 0.34); on the
+    unseen 6 -> 3 -> 2 geometry the same rule loses (the meter's released queue breaks the 6 -> 3
+    merge instead; seeds 0-9), which no threshold, gap or queue override tried there repaired.
     Stateless, like :class:`Expert`.
     """
 
@@ -140,6 +150,24 @@ class BottleneckExpert(Expert):
         super().__init__(ExpertParams(brake_closing_mps=b.brake_closing_mps, brake_time_s=b.brake_time_s,
                                       brake_mps2=b.brake_mps2, restart_gap_m=b.restart_gap_m,
                                       restart_mps2=b.restart_mps2, cruise_mps2=0.0), max_accel, max_decel)
+
+    def light_actions(self, obs: np.ndarray) -> np.ndarray:
+        """[n] actions of the ramp meter(s) from [n, 11] light observations: bang-bang occupancy
+        control, a fast-updating ALINEA (Papageorgiou et al. 1991; Flow's BottleneckEnv meter).
+
+        The meter's readings (``families.bottleneck``): direction 1 = open (green), 0 = closed, and
+        the mean speed on edge 4, after the first lane drop, as ``speed_e``. While that stretch is
+        congested (below ``meter_close_mps``) the meter closes (``END_GREEN``, after the minimum
+        green) and stays closed (``EXTEND``, up to the maximum green); once it flows again (above
+        ``meter_open_mps``) the closed phase is left to end (``FOLLOW``) and the meter stays open."""
+        b = self.bottleneck
+        speed = obs[:, _TL["speed_e"]] * SPEED_SCALE
+        is_open, shown = obs[:, _TL["direction"]] > 0.5, obs[:, _TL["time_in_state"]] * TIME_SCALE
+        closed_phase = ~is_open & (obs[:, _TL["yellow"]] < 0.5)
+        act = np.full(len(obs), FOLLOW, np.int64)
+        act[is_open & (speed < b.meter_close_mps) & (shown >= b.meter_green_s)] = END_GREEN
+        act[closed_phase & (speed < b.meter_open_mps) & (shown < b.meter_red_s)] = EXTEND
+        return act
 
 
 # Per-family changes to ExpertParams (suite v5, set on tuning seeds 0-7, never the evaluation seeds):

@@ -31,7 +31,7 @@ from mixedautonomy_env.config import (
 
 logger = logging.getLogger(__name__)
 
-BUILDER_VERSION = 2  # bump when a builder's output changes (2: cache entries carry a manifest)
+BUILDER_VERSION = 3  # bump when a builder's output changes (2: cache entries carry a manifest; 3: programmes)
 MANIFEST = "manifest.json"  # in each cache entry: {"files": {name: sha256}, ...}
 
 
@@ -55,6 +55,8 @@ class NetworkSpec:
     approaches: dict[str, tuple[str, str, str, str]] = field(default_factory=dict)
     exits: tuple[str, ...] = ()  # edges where vehicles leave the network
     netconvert_options: tuple[str, ...] = ()  # extra netconvert options (the grid's light programme)
+    programmes: dict[str, tuple[tuple[float, str], ...]] = field(default_factory=dict)  # light -> its
+    # static programme as (duration s, signal string) phases, replacing netconvert's (the bottleneck's meter)
 
 
 @dataclass(frozen=True)
@@ -109,6 +111,13 @@ def _xml(tag: str, rows: tuple[dict, ...] | list[dict]) -> str:
         for row in rows
     )
     return f'<?xml version="1.0" encoding="UTF-8"?>\n<{tag}>\n{body}\n</{tag}>\n'
+
+
+def _programmes_xml(programmes: dict[str, tuple[tuple[float, str], ...]]) -> str:
+    body = "".join(f'  <tlLogic id={quoteattr(tl)} type="static" programID="0" offset="0">\n'
+                   + "".join(f'    <phase duration="{d:g}" state={quoteattr(state)}/>\n' for d, state in phases)
+                   + "  </tlLogic>\n" for tl, phases in programmes.items())
+    return f'<?xml version="1.0" encoding="UTF-8"?>\n<tlLogics>\n{body}</tlLogics>\n'
 
 
 def sumo_version() -> str:
@@ -197,12 +206,16 @@ def _netconvert(spec: NetworkSpec, folder: Path) -> None:
         (tmp / "net.nod.xml").write_text(_xml("nodes", spec.nodes))
         (tmp / "net.edg.xml").write_text(_xml("edges", spec.edges))
         (tmp / "net.con.xml").write_text(_xml("connections", spec.connections))
+        programmes = ()
+        if spec.programmes:
+            (tmp / "net.tll.xml").write_text(_programmes_xml(spec.programmes))
+            programmes = ("--tllogic-files", "net.tll.xml")
         cmd = [
             os.path.join(sumo.SUMO_HOME, "bin", "netconvert"),
             "--node-files", "net.nod.xml", "--edge-files", "net.edg.xml",
             "--connection-files", "net.con.xml", "--output-file", "net.net.xml",
             "--no-internal-links", "false", "--no-turnarounds", "true", "--no-warnings", "true",
-            *spec.netconvert_options,
+            *spec.netconvert_options, *programmes,
         ]
         done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
         if done.returncode != 0 or not (tmp / "net.net.xml").exists():

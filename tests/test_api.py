@@ -43,7 +43,8 @@ def test_aec_api(sid):
 def test_agents_spaces_and_episode_shape(sid, make_env):
     env = make_env(sid, horizon=12)
     cfg = env.config
-    n_lights = cfg.network.rows * cfg.network.cols if cfg.family == "grid" else 0
+    n_lights = {"grid": cfg.network.rows * cfg.network.cols if cfg.family == "grid" else 0,
+                "bottleneck": 1}.get(cfg.family, 0)  # the bottleneck's one light is its ramp meter
     assert env.possible_agents == [f"cav_{i}" for i in range(cfg.control.cav_slots)] + [
         f"tl_{i}" for i in range(n_lights)]
     obs, infos = env.reset(seed=3)

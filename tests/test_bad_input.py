@@ -210,3 +210,11 @@ def test_no_warning_for_the_registered_scenarios():
         warnings.simplefilter("error", ConfigWarning)
         for sid in ma.list_scenarios():
             ma.load_scenario(sid)
+
+
+def test_meter_gap_must_fit_on_edge_3():
+    with pytest.raises(ConfigError, match=r"network.meter_gap must be 0 \(no meter\) or up to "
+                                          r"network.lengths\[2\] - 10 = 130 m, got 135"):
+        ma.load_scenario("bottleneck_1", {"network.meter_gap": 135.0})
+    with pytest.raises(ConfigError, match=r"network.meter_gap must be 0"):
+        ma.load_scenario("bottleneck_1", {"network.meter_gap": -1.0})

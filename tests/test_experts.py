@@ -96,3 +96,33 @@ def test_expert_for_picks_the_bottleneck_expert_and_it_helps_on_a_tuning_seed():
         assert type(expert_for(env)) is Expert
     finally:
         env.close()
+
+
+def meter(is_open, shown, speed_after_drop):
+    """A meter observation: open (1) or closed (0), seconds shown, no yellow, queues 0, the speed on
+    edge 4 (after the first drop) as the east reading, the other speeds free."""
+    obs = light(direction=int(is_open), shown=shown)
+    obs[9] = speed_after_drop / SPEED_SCALE
+    return obs
+
+
+def test_bottleneck_meter_closes_on_congestion_after_the_drop_and_opens_once_it_flows():
+    p = BottleneckParams()
+    expert = BottleneckExpert(p)
+    acts = expert({
+        "tl_0": meter(True, 20.0, 3.0),     # open, congested after the drop: close
+        "tl_1": meter(True, 4.0, 3.0),      # ... but not before its shortest green
+        "tl_2": meter(False, 10.0, 12.0),   # closed, still below the opening speed: stay closed
+        "tl_3": meter(False, 10.0, 18.0),   # closed, flowing again: let the red end
+        "tl_4": meter(False, 60.0, 3.0),    # closed for its longest red (60 s): let it end
+        "tl_5": meter(True, 20.0, 18.0),    # open and flowing: nothing to do
+    })
+    assert acts == {"tl_0": END_GREEN, "tl_1": FOLLOW, "tl_2": EXTEND, "tl_3": FOLLOW, "tl_4": FOLLOW,
+                    "tl_5": FOLLOW}
+
+
+def test_max_pressure_never_ends_a_green_on_a_stale_reading():
+    """A time in state at the observation's cap is a failed light or one released this step: ending
+    its green would end the green its programme has just resumed."""
+    acts = Expert().light_actions(np.stack([light(0, 30.0, queues=(9, 0, 9, 0)), light(0, 60.0, queues=(9, 0, 9, 0))]))
+    assert acts.tolist() == [END_GREEN, FOLLOW]

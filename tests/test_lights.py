@@ -124,3 +124,31 @@ def test_extend_holds_green_up_to_max_green(make_env):
     layout = env.light_layout
     green = next(i for i, s in enumerate(states) if s != layout.green(0, 0))
     assert green == 54 and states[green] == layout.yellow(0, 0)  # programme: 42 s; extended to 55 s
+
+
+def test_the_bottleneck_meter_stays_green_unless_closed_and_its_red_holds_every_lane(make_env):
+    """Suite v5's ramp meter (network.meter_gap): with no agent acting it is green for good (nominal
+    traffic); closed (END_GREEN, then EXTEND) it turns yellow, then red, and the vehicles stop at it in
+    every lane, none passing; let go, its red ends and it is green again."""
+    env = make_env("bottleneck_1", horizon=160, faults=[], control={"actions": "always"})
+    assert env.network.spec.lights == ("meter",) and "tl_0" in env.possible_agents
+    state = lambda: env.simulation.call("trafficlight", "getRedYellowGreenState", "meter")  # noqa: E731
+    count = lambda edge: env.simulation.call("edge", "getLastStepVehicleNumber", edge)  # noqa: E731
+    env.reset(seed=0)
+    for _ in range(60):  # 30 s
+        env.step({"tl_0": 0})
+        assert state() == "GGGG"
+    env.step({"tl_0": 2})  # end the green
+    assert state() == "yyyy"
+    shown = []
+    for _ in range(80):  # 40 s closed
+        env.step({"tl_0": 1})
+        shown.append(state())
+    red = shown.index("rrrr")
+    assert set(shown[:red]) == {"yyyy"} and red <= 6, "the programme's 3-s yellow, then red"
+    assert set(shown[red:]) == {"rrrr"} and count("3_meter") == 0, "no vehicle passes the red"
+    halting = env.simulation.call("edge", "getLastStepHaltingNumber", "3")
+    assert halting >= 8, f"the queue at the red: {halting} halting vehicles"
+    for _ in range(4):
+        env.step({"tl_0": 0})
+    assert state() == "GGGG"

@@ -12,26 +12,48 @@ from mixedautonomy_env.families.merge import place_along_main
 from mixedautonomy_env.kernel import NetworkInfo
 from mixedautonomy_env.networks import NetworkSpec, edge_row, node_row, straight_links
 
+METER = "meter"  # the ramp meter's node and light id (network.meter_gap > 0)
+METER_EDGE = "3_meter"  # the short edge from the meter to the first lane drop
+METER_OPEN_S = 1e6  # s: the meter's programme stays green (open) for longer than any episode
+METER_YELLOW_S, METER_RED_S = 3.0, 2.0  # s: the programme's yellow and red after an agent ends the green
+
 
 def _bottleneck(net: BottleneckNetwork) -> NetworkSpec:
     wide, mid, narrow = net.lanes
     l1, l2, l3, l4, l5 = net.lengths
     xs = [0.0, l1, l1 + l2, l1 + l2 + l3, l1 + l2 + l3 + l4, l1 + l2 + l3 + l4 + l5]
-    nodes = tuple(
+    nodes = [
         node_row(str(k + 1), x, 0, "zipper", radius=20) if k in (3, 4) else node_row(str(k + 1), x, 0)
         for k, x in enumerate(xs)
-    )
+    ]
     lanes = (wide, wide, wide, mid, narrow)
-    edges = tuple(
-        edge_row(str(k + 1), str(k + 1), str(k + 2), length, lanes[k], net.speed_limit, spreadType="center")
-        for k, length in enumerate(net.lengths)
-    )
+    lengths = list(net.lengths)
+    metered = net.meter_gap > 0
+    if metered:
+        lengths[2] = l3 - net.meter_gap
+        nodes.append(node_row(METER, xs[3] - net.meter_gap, 0, "traffic_light"))
+    edges = [
+        edge_row(str(k + 1), str(k + 1), METER if metered and k == 2 else str(k + 2), length, lanes[k],
+                 net.speed_limit, spreadType="center")
+        for k, length in enumerate(lengths)
+    ]
+    drop_from = METER_EDGE if metered else "3"
     connections = straight_links("1", "2", wide) + straight_links("2", "3", wide)
-    connections += [{"from": "3", "to": "4", "fromLane": i, "toLane": i * mid // wide} for i in range(wide)]
+    if metered:
+        edges.append(edge_row(METER_EDGE, METER, "4", net.meter_gap, wide, net.speed_limit, spreadType="center"))
+        connections += straight_links("3", METER_EDGE, wide)
+    connections += [{"from": drop_from, "to": "4", "fromLane": i, "toLane": i * mid // wide} for i in range(wide)]
     connections += [{"from": "4", "to": "5", "fromLane": i, "toLane": i * narrow // mid} for i in range(mid)]
-    routes = {"main": ("1", "2", "3", "4", "5")}
-    return NetworkSpec("bottleneck", nodes, edges, tuple(connections), routes, entries={"main": "main"},
-                       exits=("5",))
+    main = ("1", "2", "3", METER_EDGE, "4", "5") if metered else ("1", "2", "3", "4", "5")
+    meter = {} if not metered else {
+        "lights": (METER,),
+        # the meter's four readings (observations' W, S, E, N): its own queue (edge 3), the road
+        # behind it (2), the stretch after the first drop (4) and the exit (5); its links come from 3
+        "approaches": {METER: ("3", "2", "4", "5")},
+        "programmes": {METER: ((METER_OPEN_S, "G" * wide), (METER_YELLOW_S, "y" * wide), (METER_RED_S, "r" * wide))},
+    }
+    return NetworkSpec("bottleneck", tuple(nodes), tuple(edges), tuple(connections), {"main": main},
+                       entries={"main": "main"}, exits=("5",), **meter)
 
 
 BOTTLENECK_SEGMENTS = (("1", 1), ("2", 3), ("3", 3), ("4", 3), ("5", 1))  # Flow's observed segments
