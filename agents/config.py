@@ -95,11 +95,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from agents import ALGOS
 from agents.models import ModelConfig
 from mixedautonomy_env.config import ConfigError, build_config, expand_dotted, merge_tables
 from mixedautonomy_env.scenarios import config_dir
-
-ALGOS = ("ppo-attn", "ppo")
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 import mixedautonomy_env as ma
+from agents import ALGOS
 from agents.checkpoint import CheckpointError, actor_from_checkpoint, checkpoint_hold, load_checkpoint
 from agents.export import META
 from agents.policy import ExportablePolicy, actions_from_tensors, observations_to_tensors
@@ -213,7 +214,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="pz-eval", description="Evaluate a recovery controller.")
     parser.add_argument("checkpoint", nargs="?", type=Path,
                         help="a pz-train checkpoint (.pt) or pz-export program (.pt2); omit with --algo none/expert")
-    parser.add_argument("--algo", choices=("ppo-attn", "ppo", "none", "expert"),
+    parser.add_argument("--algo", choices=(*ALGOS, "none", "expert"),
                         help="check the checkpoint's algo; 'none' is the no-recovery reference, 'expert' the "
                              "hand-written expert reference")
     parser.add_argument("--scenario", nargs="+", required=True)

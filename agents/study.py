@@ -69,13 +69,14 @@ from typing import Any
 
 import numpy as np
 
+from agents import ALGOS
 from leaderboard.stats import paired_t
+from mixedautonomy_env.families import FAMILIES as FAMILY_REGISTRY
 from mixedautonomy_env.scaleout import ScaleOutError
 
-ALGOS = ("ppo-attn", "ppo")
 REFERENCES = ("none", "expert")
 SYSTEM_ORDER = ALGOS + REFERENCES
-FAMILIES = ("bottleneck", "figure_eight", "grid", "merge")
+FAMILIES = tuple(sorted(FAMILY_REGISTRY))
 
 # Measured on the 2-core development machine (2026-12-15; see the plan files): CPU seconds, the
 # fault-free twin, emissions and a checkpoint's forward pass (one torch thread) included.
