@@ -69,8 +69,8 @@ advantages say otherwise:
   early when a recovery window opens or closes, so each window starts with a fresh decision). Frames
   are then decisions and gamma / lambda follow the decision's length (``hold`` x the step).
   Evaluation holds the same way: ``pz-eval`` and the learning curves read ``hold`` from the
-  checkpoint or the ``.pt2`` program's metadata. The leaderboard asks a policy every step: its
-  references keep ``hold = 1`` and it refuses a submitted program exported with ``hold`` > 1.
+  checkpoint or the ``.pt2`` program's metadata, and so does the leaderboard's scoring (up to its
+  ``MAX_HOLD``). The per-family defaults below set it on the figure eight and the merge.
 * **Discounts in seconds** (``horizon_s`` per family): gamma = 1 - step / H and the GAE horizon is
   half of it, gamma x lambda = 1 - 2 step / H, so every family looks the same time ahead whatever its
   step length. ``gamma`` / ``lmbda`` in a TOML override the derived values.
@@ -86,6 +86,13 @@ advantages say otherwise:
 
   H is about the time an action's effect takes to play out, capped for variance: a figure-eight
   window is ~14 s; on the grid a light decision plays out over one green (38 s) and its yellow.
+
+**Per-family defaults** (``configs/train/families/<family>.toml``, :func:`family_defaults`): what the
+probes found to learn on a family - on the figure eight and the merge a team spread and a decision
+interval (``hold``), on the figure eight a training crash weight of 1 and a 5-s horizon - and each
+family's budget (``frames``). ``pz-train --scenario S`` applies S's family's file over the algo's, so a
+plain run uses them; ``--config`` and ``--frames`` override them and ``--no-family-defaults`` drops
+them (Table 2's protocol: ``pz-study --plan paper``).
 """
 
 from __future__ import annotations
@@ -181,15 +188,34 @@ def discounts(cfg: TrainConfig, family: str, step_length: float) -> tuple[float,
     return gamma, lmbda
 
 
-def load_train_config(algo: str, path: str | Path | None = None, overrides: dict[str, Any] | None = None
-                      ) -> TrainConfig:
-    """The defaults of ``algo``, then the TOML file at ``path``, then ``overrides`` (dotted or nested).
+def family_defaults_path(family: str) -> Path:
+    """``configs/train/families/<family>.toml``: the training defaults of a family's variants (it need
+    not exist: a family without one trains with the algo's defaults)."""
+    return config_dir() / "train" / "families" / f"{family}.toml"
 
+
+def family_defaults(family: str) -> dict[str, Any]:
+    """The table of :func:`family_defaults_path` (empty where the family has none)."""
+    path = family_defaults_path(family)
+    data = _read(path) if path.is_file() else {}
+    if "algo" in data:
+        raise ConfigError(f"{path}: a family's defaults apply to every algo; remove 'algo'")
+    return data
+
+
+def load_train_config(algo: str, path: str | Path | None = None, overrides: dict[str, Any] | None = None,
+                      family: str | None = None) -> TrainConfig:
+    """The defaults of ``algo``, then ``family``'s training defaults (:func:`family_defaults`; None:
+    none), then the TOML file at ``path``, then ``overrides`` (dotted or nested).
+
+    ``pz-train --scenario S`` passes S's family, so a plain run uses the settings that learn there.
     Unknown keys and wrong types raise :class:`ConfigError`; ``algo`` must match the file's.
     """
     if algo not in ALGOS:
         raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(ALGOS)}")
     data = _read(config_dir() / "train" / f"{algo.replace('-', '_')}.toml")
+    if family is not None:
+        data = merge_tables(data, family_defaults(family))
     if path is not None:
         extra = _read(Path(path))
         if extra.get("algo", algo) != algo:

@@ -139,6 +139,8 @@ class Plan:
     train_config: dict[str, Any]
     cost: CostModel
     families: dict[str, str]  # scenario id -> family, for every plan variant
+    # pz-train applies each family's configs/train/families/<family>.toml (False: --no-family-defaults)
+    family_defaults: bool = True
 
     @property
     def variants(self) -> tuple[str, ...]:
@@ -166,11 +168,13 @@ class Plan:
         return {"seen": list(self.seen), "unseen": list(self.unseen), "algos": list(self.algos),
                 "train_seeds": list(self.train_seeds), "frames": dict(self.frames),
                 "eval_seeds": list(self.eval_seeds), "references": list(self.references),
-                "train_config": self.train_config}
+                "train_config": self.train_config,
+                # only when on: studies begun before per-family defaults existed ran without them
+                **({"family_defaults": True} if self.family_defaults else {})}
 
 
 PLAN_KEYS = ("name", "description", "seen", "unseen", "algos", "train_seeds", "frames", "eval_seeds",
-             "references", "output", "train_config", "cost")
+             "references", "output", "train_config", "family_defaults", "cost")
 REQUIRED_KEYS = ("seen", "unseen", "algos", "train_seeds", "frames", "eval_seeds", "references", "output")
 COST_KEYS = ("train_frames_per_s", "episode_s", "train_startup_s", "eval_startup_s")
 
@@ -263,10 +267,13 @@ def parse_plan(data: dict[str, Any], where: str = "<plan>") -> Plan:
             raise fail(f"'{where_}.algo' is not allowed: the plan's 'algos' choose the algo")
         if "frames" in table:
             raise fail(f"'{where_}.frames' is not allowed: use the plan's 'frames'")
+    family_defaults = data.get("family_defaults", True)
+    if not isinstance(family_defaults, bool):
+        raise fail(f"'family_defaults' must be true or false, got {family_defaults!r}")
     cost = _parse_cost(data.get("cost", {}), fail, known)
     return Plan(path=where, name=name, seen=seen, unseen=unseen, algos=algos, train_seeds=tuple(seeds),
                 frames=frames, eval_seeds=eval_seeds, references=references, output=output,
-                train_config=train_config, cost=cost, families=families)
+                train_config=train_config, cost=cost, families=families, family_defaults=family_defaults)
 
 
 def _is_int(v: Any) -> bool:
@@ -356,7 +363,7 @@ def check_train_config(plan: Plan, path: Path, family: str | None = None) -> Non
     name = "train_config" if family is None or family not in plan.train_config else f"train_config.{family}"
     for algo in plan.algos:
         try:
-            load_train_config(algo, path)
+            load_train_config(algo, path, family=family if plan.family_defaults else None)
         except ConfigError as exc:
             raise PlanError(f"plan {plan.path}: '{name}' is not a valid pz-train config: {exc}") from exc
 
@@ -508,6 +515,8 @@ class Study:
         config = self.train_config_path(p.families[run.variant])
         if config is not None:
             cmd += ["--config", str(config)]
+        if not p.family_defaults:
+            cmd.append("--no-family-defaults")
         if self.ray is not None:
             cmd += ["--ray", self.ray, "--workers", str(RAY_TRAIN_WORKERS)]
         fam = p.families[run.variant]

@@ -41,7 +41,7 @@ from torchrl.objectives.value import GAE
 
 import mixedautonomy_env as ma
 from agents.checkpoint import CheckpointError, checkpoint_state, load_checkpoint, save_checkpoint
-from agents.config import ALGOS, TrainConfig, discounts, load_train_config
+from agents.config import ALGOS, TrainConfig, discounts, family_defaults, family_defaults_path, load_train_config
 from agents.policy import build_modules
 from agents.torchrl_env import SeededCollector, make_env
 from agents.validation import Validation
@@ -536,13 +536,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="pz-train", description="Train the TS2RLA recovery controller.")
     parser.add_argument("--algo", required=True, choices=ALGOS)
     parser.add_argument("--scenario", required=True, help="a scenario id, e.g. merge_1 (see list_scenarios())")
-    parser.add_argument("--frames", type=int, help="total env steps to collect (default: the config's)")
+    parser.add_argument("--frames", type=int, help="total frames to collect: env steps, or decisions with hold > 1 "
+                        "(default: the config's, per family)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="env processes collecting in parallel")
     parser.add_argument("--ray", metavar="ADDRESS", help="collect on --workers Ray workers: 'auto' (a running "
                         "cluster, else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
     parser.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>__<algo>__<seed>__<time>)")
-    parser.add_argument("--config", type=Path, help="a TOML file overriding configs/train/<algo>.toml")
+    parser.add_argument("--config", type=Path, help="a TOML file overriding configs/train/<algo>.toml and the "
+                        "family's configs/train/families/<family>.toml")
+    parser.add_argument("--no-family-defaults", action="store_true", help="leave out the scenario family's "
+                        "training defaults (configs/train/families/<family>.toml): the algo's alone")
     parser.add_argument("--device", default="cpu", help="cpu or cuda (falls back to the CPU without CUDA)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint "
@@ -562,13 +566,24 @@ def main(argv: list[str] | None = None) -> None:
     train(parse_args(argv))
 
 
+def train_config_of(args: argparse.Namespace) -> TrainConfig:
+    """The run's settings: the algo's defaults, the scenario family's (unless
+    ``--no-family-defaults``), ``--config``, then ``--frames``."""
+    family = ma.load_scenario(args.scenario).family
+    overrides = {"frames": args.frames} if args.frames else None
+    use_family = not args.no_family_defaults
+    cfg = load_train_config(args.algo, args.config, overrides, family=family if use_family else None)
+    if use_family and (own := family_defaults(family)):
+        logger.info("%s's training defaults (%s): %s", family, family_defaults_path(family).name,
+                    ", ".join(f"{k} {v}" for k, v in own.items()))
+    return cfg
+
+
 def train(args: argparse.Namespace) -> Path:
     """Train, export, evaluate; return the final checkpoint's path."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     try:
-        ma.load_scenario(args.scenario)
-        overrides = {"frames": args.frames} if args.frames else None
-        cfg = load_train_config(args.algo, args.config, overrides)
+        cfg = train_config_of(args)
         if args.ray is not None:
             per_batch = min(cfg.frames_per_batch, cfg.frames)
             if per_batch % args.workers:

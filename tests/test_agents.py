@@ -240,6 +240,28 @@ def test_training_crash_weight_changes_the_training_reward_only(tmp_path, tiny_c
         load_train_config("ppo", tiny_config, {"crash_weight": -1.0})
 
 
+def test_a_plain_pz_train_uses_its_familys_defaults(tmp_path):
+    """``pz-train --scenario S`` layers S's family's configs/train/families/<family>.toml over the
+    algo's defaults; --config and --frames override it, --no-family-defaults drops it."""
+    from agents.config import family_defaults
+    from agents.train import parse_args, train_config_of
+
+    plain = train_config_of(parse_args(["--algo", "ppo-attn", "--scenario", "figure_eight_unseen"]))
+    want = family_defaults("figure_eight")
+    assert want["hold"] > 1 and want["team_spread"] > 0  # what the probes found to learn there
+    assert (plain.hold, plain.team_spread, plain.frames, plain.crash_weight) == (
+        want["hold"], want["team_spread"], want["frames"], want["crash_weight"])
+    assert plain.horizon_s.figure_eight == want["horizon_s"]["figure_eight"] and plain.horizon_s.grid == 40.0
+    own = _write(tmp_path / "own.toml", "hold = 2\n")
+    mine = train_config_of(parse_args(["--algo", "ppo", "--scenario", "figure_eight_1", "--config", str(own),
+                                       "--frames", "99"]))
+    assert (mine.hold, mine.frames, mine.team_spread) == (2, 99, want["team_spread"])
+    bare = train_config_of(parse_args(["--algo", "ppo", "--scenario", "figure_eight_1", "--no-family-defaults"]))
+    assert (bare.hold, bare.team_spread, bare.crash_weight) == (1, 0.0, None)
+    merge = train_config_of(parse_args(["--algo", "ppo", "--scenario", "merge_unseen"]))
+    assert merge.hold == family_defaults("merge")["hold"] and merge.horizon_s.figure_eight == 20.0
+
+
 def test_a_held_policy_trains_evaluates_and_exports_with_its_hold(tmp_path, tiny_config):
     """``hold = 3``: gamma follows the 0.3-s decision, and the checkpoint, its policy and the
     exported program all carry the hold, so pz-eval acts the way the policy was trained."""
@@ -251,7 +273,7 @@ def test_a_held_policy_trains_evaluates_and_exports_with_its_hold(tmp_path, tiny
     main(["--algo", "ppo", "--scenario", "figure_eight_1", "--frames", "300", "--seed", "2",
           "--out", str(tmp_path / "run"), "--config", str(cfg), "--quiet"])
     train = json.loads((tmp_path / "run" / "config.json").read_text())["train"]
-    assert train["hold"] == 3 and train["gamma"] == pytest.approx(1 - 0.3 / 20.0)
+    assert train["hold"] == 3 and train["gamma"] == pytest.approx(1 - 0.3 / 5.0)  # the family's 5-s horizon
     final = tmp_path / "run" / "checkpoints" / "final.pt"
     assert CheckpointPolicy(load_policy_source(final)).hold == 3
     program = export_policy(final, tmp_path / "p.pt2")

@@ -222,6 +222,20 @@ def test_a_family_table_gives_that_familys_runs_their_own_train_config(tmp_path)
         study.load_plan(_plan(tmp_path, TINY + "[train_config.figure_eight]\nframes = 5\n"))
 
 
+def test_a_plan_runs_pz_train_with_or_without_the_family_defaults(tmp_path):
+    """By default pz-train applies the family's configs/train/families/ file; ``family_defaults =
+    false`` passes --no-family-defaults (Table 2's protocol: the paper plan); a non-bool is an error."""
+    on = study.Study(study.load_plan(_plan(tmp_path, TINY)), tmp_path / "on")
+    assert on.plan.family_defaults and "--no-family-defaults" not in on.train_task(on.train_runs()[0]).commands[0]
+    assert on.plan.fingerprint()["family_defaults"] is True
+    off = study.Study(study.load_plan(_plan(tmp_path, "family_defaults = false\n" + TINY)), tmp_path / "off")
+    assert "--no-family-defaults" in off.train_task(off.train_runs()[0]).commands[0]
+    assert "family_defaults" not in off.plan.fingerprint()  # as studies begun before the files existed
+    assert not study.load_plan("paper").family_defaults
+    with pytest.raises(study.PlanError, match="'family_defaults' must be true or false"):
+        study.load_plan(_plan(tmp_path, 'family_defaults = "yes"\n' + TINY))
+
+
 def test_a_run_killed_half_way_is_kept_for_its_resume(tmp_path):
     """A run folder with a last checkpoint survives the task's preparation (pz-train --resume goes
     on from it); one without is cleared."""
