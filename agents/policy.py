@@ -263,10 +263,13 @@ class ExportablePolicy(nn.Module):
         return accel, logits.argmax(-1)
 
 
+MIN_AGENTS = 2  # an exported program's smallest agent count per kind (pad with zero rows; its meta.json)
+
+
 def observations_to_tensors(obs: dict[str, np.ndarray], n_cav: int, n_tl: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """PettingZoo observation dict -> ([1, Nc, 9], [1, Nt, 11]) float32 tensors (at least 2 rows)."""
-    cav = np.zeros((1, max(n_cav, 2), FEATURES["cav"]), np.float32)
-    tl = np.zeros((1, max(n_tl, 2), FEATURES["tl"]), np.float32)
+    """PettingZoo observation dict -> ([1, Nc, 9], [1, Nt, 11]) float32 tensors (at least MIN_AGENTS rows)."""
+    cav = np.zeros((1, max(n_cav, MIN_AGENTS), FEATURES["cav"]), np.float32)
+    tl = np.zeros((1, max(n_tl, MIN_AGENTS), FEATURES["tl"]), np.float32)
     for i in range(n_cav):
         cav[0, i] = obs[f"cav_{i}"]
     for i in range(n_tl):

@@ -133,7 +133,15 @@ class ExportedPolicy:
 
         torch.set_num_threads(1)
         self._torch = torch
-        self._program = torch.export.load(str(path)).module()
+        files = {"meta.json": ""}
+        self._program = torch.export.load(str(path), extra_files=files).module()
+        meta = json.loads(files["meta.json"] or "{}")  # pz-export's contract: feature layout and padding
+        for kind in ("cav_features", "light_features"):
+            if meta.get(kind, spec[kind]) != spec[kind]:
+                raise ValueError(f"the program was exported for {kind} {meta[kind]}, but this scenario "
+                                 f"observes {spec[kind]}: export it again with this version of the suite")
+        self._sizes = (len(spec["cav_features"]), len(spec["light_features"]))
+        self._min_agents = int(meta.get("min_agents", 2))
         self._cav = [a for a in spec["agents"] if a.startswith("cav_")]
         self._tl = [a for a in spec["agents"] if a.startswith("tl_")]
 
@@ -141,8 +149,8 @@ class ExportedPolicy:
         import numpy as np
 
         torch = self._torch
-        cav = np.zeros((1, max(len(self._cav), 2), 9), np.float32)
-        tl = np.zeros((1, max(len(self._tl), 2), 11), np.float32)
+        cav = np.zeros((1, max(len(self._cav), self._min_agents), self._sizes[0]), np.float32)
+        tl = np.zeros((1, max(len(self._tl), self._min_agents), self._sizes[1]), np.float32)
         for i, a in enumerate(self._cav):
             cav[0, i] = observations[a]
         for i, a in enumerate(self._tl):

@@ -311,3 +311,28 @@ def test_splits_seeds_and_versions(tmp_path, monkeypatch, db):
     assert board.standings(store.connect(db), other, "dev")["entries"] == [], "versions never mix"
     with pytest.raises(ConfigError, match="unknown split"):
         SUITE.scenarios("final")
+
+
+def test_the_policy_host_reads_the_programs_contract_not_its_own_copy():
+    """The sandboxed host sizes and pads an exported program's inputs from its meta.json (feature names,
+    min_agents); a program exported for another observation layout is refused with a clear error."""
+    pytest.importorskip("torch")
+    import importlib.util
+
+    import mixedautonomy_env as ma
+
+    spec_ = importlib.util.spec_from_file_location("policy_host", ROOT / "leaderboard" / "policy_host.py")
+    host = importlib.util.module_from_spec(spec_)
+    spec_.loader.exec_module(host)
+    env = ma.parallel_env("figure_eight_1")
+    try:
+        spec = scoring.policy_spec(env)
+        obs, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    program = ROOT / "leaderboard" / "baselines" / "ppo-attn" / "figure_eight.pt2"
+    one = {**spec, "agents": ["cav_0"]}  # one CAV: padded to the program's min_agents
+    actions = host.ExportedPolicy(program, one).act({"cav_0": obs["cav_0"]}, {"cav_0": 1})
+    assert set(actions) == {"cav_0"} and np.isfinite(actions["cav_0"])
+    with pytest.raises(ValueError, match="exported for cav_features"):
+        host.ExportedPolicy(program, {**spec, "cav_features": spec["cav_features"][:-1]})
