@@ -577,12 +577,6 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
     for ok, message in checks:
         if not ok:
             raise ConfigError(f"scenario {cfg.id!r}: {message}")
-    if cfg.faults:
-        from mixedautonomy_env.faults import target_problem  # faults imports this module
-
-        problem = target_problem(cfg)
-        if problem:
-            raise ConfigError(f"scenario {cfg.id!r}: {problem}")
     _warn_late_faults(cfg)
     return cfg
 

@@ -46,19 +46,18 @@ from mixedautonomy_env.config import (
     config_to_dict,
     expand_dotted,
     merge_tables,
-    validate_scenario,
 )
 from mixedautonomy_env.demand import Demand, build_demand, vehicle_types
 from mixedautonomy_env.detectors import FaultDetectors, FaultEvent
-from mixedautonomy_env.families import State, StateInputs
+from mixedautonomy_env.families import State, StateInputs, build_network
 from mixedautonomy_env.faults import Injection, Injectors
 from mixedautonomy_env.kernel import CarFollowing, NetworkInfo, Snapshot, StepRequest
 from mixedautonomy_env.lights import LightController, LightLayout, PhaseCommands, programme_commands
 from mixedautonomy_env.metrics import EpisodeMetrics, fuel_density
-from mixedautonomy_env.networks import BuiltNetwork, build_network
+from mixedautonomy_env.networks import BuiltNetwork
 from mixedautonomy_env.recovery import RecoveryTracker, Twin
 from mixedautonomy_env.rewards import OutflowWindow, relative_gap, team_reward
-from mixedautonomy_env.scenarios import load_scenario
+from mixedautonomy_env.scenarios import checked_scenario, load_scenario
 from mixedautonomy_env.simulation import Simulation, open_simulation
 from mixedautonomy_env.slots import SlotTable
 
@@ -157,7 +156,7 @@ class MixedAutonomyEnv(ParallelEnv):
         ``seed`` is a non-negative integer (Python or numpy; ``np.int64(3)`` is the same episode as ``3``);
         a bool is a TypeError, a negative value a ValueError. If the SUMO worker process of this env has
         died, reset starts a new one. If the cached network or route file was deleted since the env was
-        built, reset rebuilds it transparently (same path; see :func:`~mixedautonomy_env.networks.build_network`).
+        built, reset rebuilds it transparently (same path; see :func:`~mixedautonomy_env.families.build_network`).
         """
         if options:
             warnings.warn(f"reset options are not used by this environment: {sorted(options)}", stacklevel=2)
@@ -604,7 +603,7 @@ def _resolve_config(scenario: str | ScenarioConfig, overrides: Mapping[str, Any]
         if not overrides:
             return scenario
         data = merge_tables(config_to_dict(scenario), expand_dotted(overrides))
-        return validate_scenario(build_config(ScenarioConfig, data))
+        return checked_scenario(build_config(ScenarioConfig, data))
     return load_scenario(scenario, overrides)
 
 

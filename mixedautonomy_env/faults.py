@@ -37,6 +37,7 @@ import numpy as np
 
 from mixedautonomy_env.config import FaultSpec, ScenarioConfig
 from mixedautonomy_env.demand import _flows, episode_seconds, initial_vehicles
+from mixedautonomy_env.families import build_spec
 from mixedautonomy_env.kernel import (
     AddVehicle,
     BrakeTo,
@@ -50,7 +51,7 @@ from mixedautonomy_env.kernel import (
     Snapshot,
     StopVehicle,
 )
-from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec, build_spec
+from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec
 
 VEHICLE_FAULTS = ("stall", "hard_brake", "aggressive_driver")
 AGGRESSIVE_SPEED_MODE = 0  # SUMO: no safe-speed, acceleration, deceleration or right-of-way checks

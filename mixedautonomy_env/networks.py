@@ -68,13 +68,6 @@ class BuiltNetwork:
     key: str  # cache key (hash of geometry, builder and SUMO versions)
 
 
-def build_spec(net: Network) -> NetworkSpec:
-    """Return the netconvert input for a family's geometry config (the family module builds it)."""
-    from mixedautonomy_env.families import for_network
-
-    return for_network(net).build_spec(net)
-
-
 def node_row(id_: str, x: float, y: float, type_: str = "priority", **extra) -> dict:
     return {"id": id_, "x": round(x, 4), "y": round(y, 4), "type": type_, **extra}
 
@@ -145,9 +138,9 @@ def cache_key(*parts: object) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def build_network(net: Network) -> BuiltNetwork:
-    """Build (or fetch from the cache) the ``.net.xml`` for a geometry config."""
-    spec = build_spec(net)
+def build_from_spec(spec: NetworkSpec, net: Network) -> BuiltNetwork:
+    """Build (or fetch from the cache) the ``.net.xml`` of ``spec``, the netconvert input of the
+    geometry config ``net`` (:func:`mixedautonomy_env.families.build_network` pairs them)."""
     key = cache_key(spec.family, dataclasses.asdict(net), BUILDER_VERSION, sumo_version())
     folder = cache_root() / "networks" / f"{spec.family}-{key}"
     net_file = folder / "net.net.xml"

@@ -21,6 +21,7 @@ from mixedautonomy_env.config import (
     merge_tables,
     validate_scenario,
 )
+from mixedautonomy_env.faults import target_problem
 
 NAMESPACE = "mixedautonomy"
 VERSION = 0
@@ -107,7 +108,18 @@ def load_scenario(scenario: str, overrides: Mapping[str, Any] | None = None) -> 
             if fixed in extra:
                 raise ConfigError(f"{fixed!r} cannot be overridden; pick another scenario id instead")
         data = merge_tables(data, extra)
-    return validate_scenario(build_config(ScenarioConfig, data))
+    return checked_scenario(build_config(ScenarioConfig, data))
+
+
+def checked_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
+    """``cfg`` once it passes :func:`~mixedautonomy_env.config.validate_scenario` (types and limits)
+    and every fault's target can match something in its network and demand
+    (:func:`~mixedautonomy_env.faults.target_problem`); else :class:`ConfigError`."""
+    cfg = validate_scenario(cfg)
+    problem = target_problem(cfg) if cfg.faults else None
+    if problem:
+        raise ConfigError(f"scenario {cfg.id!r}: {problem}")
+    return cfg
 
 
 def register_all() -> None:

@@ -13,10 +13,11 @@ from typing import Any
 
 from mixedautonomy_env.families import bottleneck, figure_eight, grid, merge
 from mixedautonomy_env.families.base import Family, State, StateInputs
+from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec, build_from_spec
 
 FAMILIES: dict[str, Family] = {f.FAMILY.name: f.FAMILY for f in (bottleneck, figure_eight, grid, merge)}
 
-__all__ = ["FAMILIES", "Family", "State", "StateInputs", "for_network", "get"]
+__all__ = ["FAMILIES", "Family", "State", "StateInputs", "build_network", "build_spec", "for_network", "get"]
 
 
 def get(name: str) -> Family:
@@ -33,3 +34,14 @@ def for_network(net: Any) -> Family:
         if isinstance(net, family.network):
             return family
     raise TypeError(f"no network builder for {type(net).__name__}")
+
+
+def build_spec(net: Any) -> NetworkSpec:
+    """The netconvert input of a family's geometry config (its family module builds it)."""
+    return for_network(net).build_spec(net)
+
+
+def build_network(net: Any) -> BuiltNetwork:
+    """Build (or fetch from the cache) the ``.net.xml`` of a geometry config
+    (:func:`mixedautonomy_env.networks.build_from_spec` on :func:`build_spec`)."""
+    return build_from_spec(build_spec(net), net)
