@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 import mixedautonomy_env as ma
+from mixedautonomy_env import families
 from mixedautonomy_env.experts import expert_for
 from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides, run_episode
 
@@ -27,8 +28,9 @@ VALIDATION_SEED = 90_000
 
 
 def headline_metric(family: str) -> str:
-    """The metric a family's recovery is judged by (the study's and the learning check's)."""
-    return "outflow_vph" if family == "bottleneck" else "mean_speed_kmh"
+    """The metric a family's recovery is judged by (the study's and the learning check's): the
+    family's own (:attr:`mixedautonomy_env.families.Family.headline`)."""
+    return families.get(family).headline
 
 
 class Validation:

@@ -33,8 +33,6 @@ from scipy import stats
 DEFAULT_SCENARIOS = ("figure_eight_1", "figure_eight_unseen", "merge_1", "merge_unseen", "grid_0", "grid_unseen",
                      "bottleneck_1", "bottleneck_unseen")
 CONTROLLERS = ("none", "expert", "random")
-HEADLINE = {"figure_eight": "mean_speed_kmh", "merge": "mean_speed_kmh", "grid": "mean_speed_kmh",
-            "bottleneck": "outflow_vph"}
 
 
 def run_block(scenario: str, controller: str, seeds: list[int]) -> list[dict]:
@@ -120,12 +118,13 @@ def windows(rows: list[dict], scenario: str, controller: str) -> tuple[float, fl
 def table(rows: list[dict]) -> str:
     """Markdown table: the fault cost under none, and each controller's recovered share, TTR, crashes."""
     import mixedautonomy_env as ma
+    from mixedautonomy_env import families
 
     lines = ["| scenario | headline | twin | fault cost [95% CI] | delay none (veh-h) | controller | seeds | "
              "recovered IQM [95% CI] | mean | p (delay) | TTR s | windows closed | crashes (diff, p) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for sid in dict.fromkeys(r["scenario"] for r in rows):
-        metric = HEADLINE[ma.load_scenario(sid).family]
+        metric = families.get(ma.load_scenario(sid).family).headline
         twin, cost, half, n = fault_cost(rows, sid, metric)
         delay = np.mean([r["fault_delay_vh"] for r in rows if r["scenario"] == sid and r["controller"] == "none"])
         head = f"| {sid} | {metric} | {twin:.1f} | {cost:+.1f}% [{cost - half:+.1f}, {cost + half:+.1f}] | {delay:.3f}"

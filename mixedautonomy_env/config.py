@@ -84,6 +84,9 @@ class FigureEightNetwork:
     speed_limit: float = 30.0  # m/s
     resolution: int = 40  # shape points per ring
 
+    has_lights = False  # traffic lights (light agents) in the network
+    closed = True  # no inflow: the vehicles placed at reset drive for the whole episode
+
 
 @dataclass(frozen=True)
 class MergeNetwork:
@@ -97,6 +100,9 @@ class MergeNetwork:
     merge_lanes: int = 1
     speed_limit: float = 30.0  # m/s
     merge_angle: float = 45.0  # degrees
+
+    has_lights = False
+    closed = False
 
 
 @dataclass(frozen=True)
@@ -115,6 +121,9 @@ class GridNetwork:
     tls_yellow: float = 3.0  # s
     tls_cycle: float = 90.0  # s
 
+    has_lights = True
+    closed = False
+
 
 @dataclass(frozen=True)
 class BottleneckNetwork:
@@ -130,6 +139,12 @@ class BottleneckNetwork:
     lengths: tuple[float, float, float, float, float] = (100.0, 310.0, 140.0, 280.0, 155.0)  # m
     speed_limit: float = 23.0  # m/s
     meter_gap: float = 0.0  # m before the end of edge 3; 0 = no meter
+
+    closed = False
+
+    @property
+    def has_lights(self) -> bool:
+        return self.meter_gap > 0
 
 
 Network = FigureEightNetwork | MergeNetwork | GridNetwork | BottleneckNetwork
@@ -522,8 +537,6 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
         (0 < cfg.control.min_green <= cfg.control.max_green,
          f"control.min_green must be > 0 s and <= control.max_green, got {cfg.control.min_green:g} and "
          f"{cfg.control.max_green:g}"),
-        (cfg.family != "grid" or (cfg.network.tls_yellow >= 1 and cfg.network.tls_cycle >= 4 * cfg.network.tls_yellow),
-         "network.tls_yellow must be >= 1 s and network.tls_cycle >= 4 x tls_yellow (two greens, two yellows)"),
         (cfg.reward.outflow_window > 0, "reward.outflow_window must be > 0 s"),
     ]
     checks += _geometry_checks(cfg.network)
@@ -546,7 +559,8 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
         (d.reference_outflow >= 0, "detectors.reference_outflow must be >= 0 veh/h"),
         (r.hold_time >= 0 and r.speed_window > 0 and r.pre_fault_window > 0, "recovery times must be > 0 s"),
         (d.light_stuck_time > 0, f"detectors.light_stuck_time must be > 0 s, got {d.light_stuck_time:g}"),
-        (cfg.family != "grid" or cfg.control.light_action != "programme" or d.light_stuck_time > cfg.control.max_green,
+        (not cfg.network.has_lights or cfg.control.light_action != "programme"
+         or d.light_stuck_time > cfg.control.max_green,
          f"detectors.light_stuck_time ({d.light_stuck_time:g} s) must exceed control.max_green "
          f"({cfg.control.max_green:g} s): agents may hold a green that long (use max_green + yellow + a margin)"),
         (0 <= r.tolerance < 1, f"recovery.tolerance must be within [0, 1), got {r.tolerance:g}"),
@@ -556,7 +570,7 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
         (cfg.reward.crash_weight >= 0 and cfg.reward.twin_gap_weight >= 0,
          "reward.crash_weight and reward.twin_gap_weight must be >= 0 (they are costs)"),
     ]
-    lights = cfg.family == "grid"
+    lights = cfg.network.has_lights
     for i, f in enumerate(cfg.faults):
         where = f"faults[{i}] ({f.kind})"
         checks += [
@@ -566,7 +580,7 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
              f"{where}: start_window must be [earliest, latest] with 0 <= earliest <= latest"),
             (0 <= f.probability <= 1, f"{where}: probability must be within [0, 1]"),
             (f.kind != "signal_failure" or lights, f"{where}: this scenario has no traffic lights"),
-            (f.kind != "demand_surge" or cfg.family != "figure_eight", f"{where}: a closed network has no inflow"),
+            (f.kind != "demand_surge" or not cfg.network.closed, f"{where}: a closed network has no inflow"),
             (f.decel > 0 and f.speed_factor > 0 and f.multiplier >= 0 and f.sigma >= 0,
              f"{where}: decel, speed_factor must be > 0 and multiplier, sigma >= 0"),
             (f.sigma <= MAX_NOISE_SIGMA, f"{where}: sigma must be <= {MAX_NOISE_SIGMA:g} m/s^2 (the std of the "
@@ -630,6 +644,9 @@ def _geometry_checks(net: Network) -> list[tuple[bool, str]]:
         out += [(x > 0, f"network.lengths[{i}] must be > 0 m, got {x:g}") for i, x in enumerate(net.lengths)]
         out.append((0 <= net.meter_gap <= net.lengths[2] - 10, f"network.meter_gap must be 0 (no meter) or up to "
                     f"network.lengths[2] - 10 = {net.lengths[2] - 10:g} m, got {net.meter_gap:g}"))
+    if isinstance(net, GridNetwork):
+        out.append((net.tls_yellow >= 1 and net.tls_cycle >= 4 * net.tls_yellow, "network.tls_yellow must be "
+                    ">= 1 s and network.tls_cycle >= 4 x tls_yellow (two greens, two yellows)"))
     if isinstance(net, FigureEightNetwork):
         out.append((net.resolution >= 2, f"network.resolution must be >= 2 shape points, got {net.resolution}"))
     if isinstance(net, MergeNetwork):

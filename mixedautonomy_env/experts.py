@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedautonomy_env import families
 from mixedautonomy_env.lights import END_GREEN, EXTEND, FOLLOW
 from mixedautonomy_env.observations import CAV_FEATURES, GAP_SCALE, LIGHT_FEATURES, QUEUE_SCALE, SPEED_SCALE, TIME_SCALE
 
@@ -170,21 +171,18 @@ class BottleneckExpert(Expert):
         return act
 
 
-# Per-family changes to ExpertParams (suite v5, set on tuning seeds 0-7, never the evaluation seeds):
-# restarting and cruising at the family's whole action bound discharges a stall's queue faster (merge:
-# 1.5 m/s^2, recovered share 0.22 against 0.17 with the defaults, merge_1) and drives the distance a
-# stall cost back on the ring (figure eight: 3 m/s^2, 0.47 against 0.30, figure_eight_1).
-FAMILY_PARAMS: dict[str, dict[str, float]] = {"merge": {"cruise_mps2": 1.5, "restart_mps2": 1.5},
-                                              "figure_eight": {"cruise_mps2": 3.0, "restart_mps2": 3.0}}
+RULES = {"max_pressure": Expert, "meter": BottleneckExpert}  # a family's ``expert["rule"]`` -> its class
 
 
 def make_expert(family: str, max_accel: float, max_decel: float, min_green_s: float = 8.0) -> Expert:
-    """The expert of a family: :class:`BottleneckExpert` for the bottleneck, else :class:`Expert` with
-    :data:`FAMILY_PARAMS`; action bounds in m/s^2, the lights' minimum green in s."""
-    if family == "bottleneck":
-        return BottleneckExpert(max_accel=max_accel, max_decel=max_decel)
-    params = ExpertParams(min_green_s=min_green_s, **FAMILY_PARAMS.get(family, {}))
-    return Expert(params, max_accel=max_accel, max_decel=max_decel)
+    """The expert of a family, as its module declares it (``Family.expert``: the rule - :class:`Expert`
+    or the bottleneck's :class:`BottleneckExpert` - and its changes to :class:`ExpertParams`); action
+    bounds in m/s^2, the lights' minimum green in s."""
+    spec = dict(families.get(family).expert)
+    rule = RULES[spec.pop("rule", "max_pressure")]
+    if rule is BottleneckExpert:
+        return BottleneckExpert(BottleneckParams(**spec), max_accel=max_accel, max_decel=max_decel)
+    return Expert(ExpertParams(min_green_s=min_green_s, **spec), max_accel=max_accel, max_decel=max_decel)
 
 
 def expert_for(env) -> Expert:

@@ -177,6 +177,10 @@ def test_fault_config_errors():
         ma.load_scenario("merge_0", {"faults": [{"kind": "stall"}]})
     with pytest.raises(ConfigError, match="no traffic lights"):
         ma.load_scenario("merge_0", {"faults": [{"kind": "signal_failure", "duration": 3.0}]})
+    meter_failure = {"faults": [{"kind": "signal_failure", "target": "tl_0", "duration": 3.0}]}
+    assert ma.load_scenario("bottleneck_1", meter_failure).faults[0].kind == "signal_failure"  # its ramp meter
+    with pytest.raises(ConfigError, match="no traffic lights"):
+        ma.load_scenario("bottleneck_1", {**meter_failure, "network.meter_gap": 0.0})
     with pytest.raises(ConfigError, match="closed network has no inflow"):
         ma.load_scenario("figure_eight_0", {"faults": [{"kind": "demand_surge", "duration": 3.0}]})
     with pytest.raises(ConfigError, match="start_window must be"):

@@ -1,8 +1,9 @@
 """One module per traffic family and their registry.
 
 Each family module owns what is particular to it - the network builder (netconvert input), the
-placement of the vehicles at reset and the centralized ``state()`` layout and size, with one call
-signature (:class:`StateInputs`) - and exposes it as ``FAMILY`` (see :class:`Family`). The env and the
+placement of the vehicles at reset, the centralized ``state()`` layout and size, with one call
+signature (:class:`StateInputs`), its headline metric and its expert's rule - and exposes it as
+``FAMILY`` (see :class:`Family`). The env and the
 other modules ask the family object instead of branching on its name. A fifth family is one new
 module here, one geometry dataclass in ``config.py`` and a TOML file in ``configs/families/``.
 """

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -38,6 +38,10 @@ class Family(Protocol):
 
     name: str
     network: type  # its geometry config dataclass (mixedautonomy_env.config)
+    headline: str  # the episode metric its recovery is judged by (fault cost, study tables, learning curves)
+    # its expert (mixedautonomy_env.experts.make_expert): "rule" ("max_pressure", the default, or
+    # "meter") and the rule's parameters that differ from their defaults
+    expert: Mapping[str, Any]
 
     def build_spec(self, net: Any) -> NetworkSpec:
         """The netconvert input for a geometry config."""

@@ -105,6 +105,8 @@ class BottleneckState:
 
 class Bottleneck:
     name = "bottleneck"
+    headline = "outflow_vph"  # veh/h: Flow's bottleneck reward and benchmark
+    expert = {"rule": "meter"}  # the ramp meter's rule and CAVs without cruising (experts.BottleneckExpert)
     network = BottleneckNetwork
 
     def build_spec(self, net: BottleneckNetwork) -> NetworkSpec:

@@ -87,6 +87,10 @@ def loop_offsets(loop: tuple[str, ...], net: NetworkInfo) -> tuple[dict[str, flo
 
 class FigureEight:
     name = "figure_eight"
+    headline = "mean_speed_kmh"  # km/h
+    # restart and cruise at the whole action bound: the distance a stall cost is driven back on the ring
+    # (suite v5, tuning seeds 0-7: 0.47 against 0.30 with the defaults, figure_eight_1)
+    expert = {"cruise_mps2": 3.0, "restart_mps2": 3.0}
     network = FigureEightNetwork
 
     def build_spec(self, net: FigureEightNetwork) -> NetworkSpec:

@@ -123,6 +123,8 @@ class GridState:
 
 class Grid:
     name = "grid"
+    headline = "mean_speed_kmh"  # km/h
+    expert = {"rule": "max_pressure"}  # its lights, with the default parameters
     network = GridNetwork
 
     def build_spec(self, net: GridNetwork) -> NetworkSpec:

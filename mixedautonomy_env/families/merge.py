@@ -80,6 +80,10 @@ def place_along_main(spec: NetworkSpec, lengths: dict[str, float], k: int, n: in
 
 class Merge:
     name = "merge"
+    headline = "mean_speed_kmh"  # km/h
+    # restart and cruise at the whole action bound: a stall's queue discharges faster (suite v5, tuning
+    # seeds 0-7: recovered share 0.22 against 0.17 with the defaults, merge_1)
+    expert = {"cruise_mps2": 1.5, "restart_mps2": 1.5}
     network = MergeNetwork
 
     def build_spec(self, net: MergeNetwork) -> NetworkSpec:
