@@ -154,12 +154,7 @@ def _flows(cfg: ScenarioConfig, net: BuiltNetwork, end: float) -> list[str]:
     spec, d = net.spec, cfg.demand
     rows: list[tuple[str, str, str, float, float]] = []  # id, type, route, veh/h, depart speed
     human_types = [("human", 1.0 - d.human_lane_changers), ("human_lc", d.human_lane_changers)]
-    if spec.family == "grid":
-        entries = [(name, name) for name in sorted(spec.entries)]
-    elif "main" in spec.entries:
-        entries = [("main", spec.entries["main"])]
-    else:
-        entries = []
+    entries = [(role, spec.entries[role]) for role in spec.inflow_roles if role in spec.entries]
     for role, route in entries:
         for vtype, share in human_types:
             rows.append((f"{vtype}_{role}", vtype, route, d.inflow * (1 - d.cav_share) * share, d.depart_speed))

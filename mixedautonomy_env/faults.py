@@ -281,12 +281,9 @@ def multi_lanes(spec: NetworkSpec) -> dict[str, list[str]]:
 def _entry_rates(cfg: ScenarioConfig, spec: NetworkSpec) -> dict[str, tuple[str, float, float]]:
     """Entry route -> (role, inflow veh/h, depart speed m/s) of an open network."""
     d = cfg.demand
-    if spec.family == "grid":  # role: the direction the entry serves (eastbound "bot", westbound "top" rows)
-        return {route: ("east_west" if route.startswith(("route_bot", "route_top")) else "north_south",
-                        d.inflow, d.depart_speed) for route in spec.entries}
-    out = {}
-    if "main" in spec.entries:
-        out[spec.entries["main"]] = ("main", d.inflow, d.depart_speed)
+    inflow = [role for role in spec.entries if role in spec.inflow_roles]  # the entries' order
+    out = {spec.entries[role]: (spec.surge_roles.get(spec.entries[role], role), d.inflow, d.depart_speed)
+           for role in inflow}
     if "ramp" in spec.entries and d.ramp_inflow > 0:
         out[spec.entries["ramp"]] = ("ramp", d.ramp_inflow, d.ramp_depart_speed)
     return out

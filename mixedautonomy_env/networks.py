@@ -57,6 +57,12 @@ class NetworkSpec:
     netconvert_options: tuple[str, ...] = ()  # extra netconvert options (the grid's light programme)
     programmes: dict[str, tuple[tuple[float, str], ...]] = field(default_factory=dict)  # light -> its
     # static programme as (duration s, signal string) phases, replacing netconvert's (the bottleneck's meter)
+    # the entry roles whose routes carry demand.inflow (humans and CAVs), in flow order; a "ramp" entry
+    # carries demand.ramp_inflow instead
+    inflow_roles: tuple[str, ...] = ("main",)
+    # entry route -> the role a demand_surge targets it by, where that is not its entry role (the grid's
+    # directions: "east_west", "north_south")
+    surge_roles: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

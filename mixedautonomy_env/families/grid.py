@@ -71,7 +71,9 @@ def _grid(net: GridNetwork) -> NetworkSpec:
     tls = ("--tls.yellow.time", f"{net.tls_yellow:g}", "--tls.cycle.time", f"{net.tls_cycle:g}")
     return NetworkSpec("grid", tuple(nodes), tuple(edges), tuple(connections), routes,
                        entries={k: k for k in routes}, lights=lights, approaches=approaches, exits=exits,
-                       netconvert_options=tls)
+                       netconvert_options=tls, inflow_roles=tuple(sorted(routes)),
+                       surge_roles={k: "east_west" if k.startswith(("route_bot", "route_top")) else "north_south"
+                                    for k in routes})
 
 
 @dataclass(frozen=True)
