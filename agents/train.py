@@ -49,6 +49,7 @@ from mixedautonomy_env.config import ConfigError, config_to_dict
 from mixedautonomy_env.scaleout import ScaleOutError, connect
 
 logger = logging.getLogger(__name__)
+RUN_FILES = ("log.csv", "config.json", "checkpoints")  # what marks a folder as a pz-train run
 
 
 def resolve_device(name: str) -> torch.device:
@@ -593,6 +594,11 @@ def train(args: argparse.Namespace) -> Path:
         print(f"pz-train: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
     out = args.out or Path("runs") / f"{args.scenario}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    held = [name for name in RUN_FILES if (out / name).exists()]
+    if held and not args.resume:  # nothing already written is lost
+        print(f"pz-train: error: {out} already holds a run ({', '.join(held)}); pass --resume to continue it, "
+              "or choose another --out", file=sys.stderr)
+        raise SystemExit(2)
     torch.set_num_threads(1)
     try:
         trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet, args.ray)

@@ -97,6 +97,9 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
     suite = load_suite(args.suite)
     seeds = read_test_seeds(args.test_seeds) or None
     if args.command == "score":
+        if not args.submission.is_dir():  # a mistyped path: nothing recorded, no database created
+            what = "a file, not a folder" if args.submission.exists() else "no such folder"
+            raise SubmissionError(args.submission, [f"{what}; pass the folder that holds submission.toml"])
         run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
                             test_seeds=seeds, trusted=args.trusted, ray=args.ray)
         failed += _report(args.db, run)

@@ -173,6 +173,13 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, tiny_config, trained):
     with pytest.raises(SystemExit) as err:
         main(["--algo", "ppo", "--scenario", "merge_0", "--config", str(bad)])
     assert err.value.code == 2 and "unknown config key 'learning_rate'" in capsys.readouterr().err
+    held = tmp_path / "held"  # an earlier run's folder: without --resume nothing in it is touched
+    held.mkdir()
+    (held / "log.csv").write_text("batch,frames\n1,10\n")
+    with pytest.raises(SystemExit) as err:
+        main(["--algo", "ppo", "--scenario", "merge_0", "--out", str(held), "--frames", "10"])
+    assert err.value.code == 2 and "already holds a run (log.csv); pass --resume" in capsys.readouterr().err
+    assert (held / "log.csv").read_text() == "batch,frames\n1,10\n" and sorted(held.iterdir()) == [held / "log.csv"]
     with pytest.raises(ConfigError, match="config for 'ppo-attn', not 'ppo'"):
         load_train_config("ppo", _write(tmp_path / "a.toml", 'algo = "ppo-attn"\n'))
     with pytest.raises(CheckpointError, match="does not exist"):

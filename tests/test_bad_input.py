@@ -203,6 +203,10 @@ def test_cli_score_exits_non_zero_when_the_run_failed(tmp_path, capsys):
     assert "run 1 failed" in err and "not valid TOML" in err, err
     status, reason = sqlite3.connect(db).execute("SELECT status, reason FROM runs WHERE id = 1").fetchone()
     assert status == "failed" and "not valid TOML" in reason
+    typo = tmp_path / "typo.sqlite"  # a mistyped path is an error on the command line: nothing recorded
+    with pytest.raises(SystemExit) as exit_info:
+        main(["score", str(tmp_path / "no_such_folder"), "--db", str(typo)])
+    assert exit_info.value.code == 2 and "no such folder" in capsys.readouterr().err and not typo.exists()
 
 
 def test_no_warning_for_the_registered_scenarios():
