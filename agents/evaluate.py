@@ -30,8 +30,8 @@ import numpy as np
 import torch
 
 import mixedautonomy_env as ma
-from agents import ALGOS
 from agents.checkpoint import CheckpointError, actor_from_checkpoint, checkpoint_hold, load_checkpoint
+from agents.cli import parse_eval_args
 from agents.export import META
 from agents.policy import ExportablePolicy, actions_from_tensors, observations_to_tensors
 from mixedautonomy_env.config import ConfigError
@@ -211,37 +211,17 @@ def _mean(values: list) -> float:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="pz-eval", description="Evaluate a recovery controller.")
-    parser.add_argument("checkpoint", nargs="?", type=Path,
-                        help="a pz-train checkpoint (.pt) or pz-export program (.pt2); omit with --algo none/expert")
-    parser.add_argument("--algo", choices=(*ALGOS, "none", "expert"),
-                        help="check the checkpoint's algo; 'none' is the no-recovery reference, 'expert' the "
-                             "hand-written expert reference")
-    parser.add_argument("--scenario", nargs="+", required=True)
-    parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
-    parser.add_argument("--out", type=Path, default=Path("eval.jsonl"))
-    parser.add_argument("--noise", type=float, default=0.01, help="sensor noise sigma in m/s^2 (paper: 0.01)")
-    parser.add_argument("--render", type=Path, help="write the first episode as an animated GIF")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--workers", type=int, default=1, help="local processes running episodes in parallel")
-    parser.add_argument("--ray", metavar="ADDRESS", help="run the episodes as Ray tasks: 'auto' (a running "
-                        "cluster, else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
-    args = parser.parse_args(argv)
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1, got {args.workers}")
-    if args.algo in ("none", "expert") and args.checkpoint is not None:
-        parser.error(f"--algo {args.algo} evaluates a reference controller: give no checkpoint")
-    if args.algo not in ("none", "expert") and args.checkpoint is None:
-        parser.error("give a checkpoint, or --algo none / --algo expert for a reference controller")
-    if args.episodes <= 0:
-        parser.error(f"--episodes must be > 0, got {args.episodes}")
-    return args
+    """pz-eval's arguments (:func:`agents.cli.parse_eval_args`)."""
+    return parse_eval_args(argv)
 
 
 def main(argv: list[str] | None = None) -> None:
     """The pz-eval command."""
-    args = parse_args(argv)
+    run_cli(parse_args(argv))
+
+
+def run_cli(args: argparse.Namespace) -> None:
+    """Evaluate as pz-eval's parsed arguments say; print the summary and where the files went."""
     try:
         records = evaluate(None if args.algo in ("none", "expert") else args.checkpoint, args.scenario,
                            range(args.seed, args.seed + args.episodes),
@@ -254,6 +234,8 @@ def main(argv: list[str] | None = None) -> None:
     write_records(records, args.out)
     print(summary_table(records))
     print(f"records: {args.out}")
+    if args.render is not None:
+        print(f"animation (first episode): {args.render}")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,8 @@ from torchrl.objectives.value import GAE
 
 import mixedautonomy_env as ma
 from agents.checkpoint import CheckpointError, checkpoint_state, load_checkpoint, save_checkpoint
-from agents.config import ALGOS, TrainConfig, discounts, family_defaults, family_defaults_path, load_train_config
+from agents.cli import parse_train_args
+from agents.config import TrainConfig, discounts, family_defaults, family_defaults_path, load_train_config
 from agents.policy import build_modules
 from agents.torchrl_env import SeededCollector, make_env
 from agents.validation import Validation
@@ -534,32 +535,8 @@ def _progress(total: int, quiet: bool):
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="pz-train", description="Train the TS2RLA recovery controller.")
-    parser.add_argument("--algo", required=True, choices=ALGOS)
-    parser.add_argument("--scenario", required=True, help="a scenario id, e.g. merge_1 (see list_scenarios())")
-    parser.add_argument("--frames", type=int, help="total frames to collect: env steps, or decisions with hold > 1 "
-                        "(default: the config's, per family)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1, help="env processes collecting in parallel")
-    parser.add_argument("--ray", metavar="ADDRESS", help="collect on --workers Ray workers: 'auto' (a running "
-                        "cluster, else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
-    parser.add_argument("--out", type=Path, help="run folder (default: runs/<scenario>__<algo>__<seed>__<time>)")
-    parser.add_argument("--config", type=Path, help="a TOML file overriding configs/train/<algo>.toml and the "
-                        "family's configs/train/families/<family>.toml")
-    parser.add_argument("--no-family-defaults", action="store_true", help="leave out the scenario family's "
-                        "training defaults (configs/train/families/<family>.toml): the algo's alone")
-    parser.add_argument("--device", default="cpu", help="cpu or cuda (falls back to the CPU without CUDA)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint "
-                        "(same --config, --frames and --seed; a finished run is not trained again)")
-    args = parser.parse_args(argv)
-    if args.resume and args.out is None:
-        parser.error("--resume needs --out: the run folder to continue")
-    if args.frames is not None and args.frames <= 0:
-        parser.error(f"--frames must be a positive number of env steps, got {args.frames}")
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1, got {args.workers}")
-    return args
+    """pz-train's arguments (:func:`agents.cli.parse_train_args`)."""
+    return parse_train_args(argv)
 
 
 def main(argv: list[str] | None = None) -> None:

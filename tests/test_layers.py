@@ -54,3 +54,14 @@ def test_config_is_the_bottom_layer_and_there_is_no_import_cycle():
 def test_the_cycle_check_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert _cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_the_command_lines_answer_without_importing_torch():
+    """pz-train / pz-eval parse (and answer --help or an argument error) before torch is imported."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from agents import cli; cli.parse_train_args(['--algo', 'ppo', '--scenario', 'merge_1']); "
+            "cli.parse_eval_args(['--algo', 'none', '--scenario', 'merge_1']); "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=PACKAGE.parent)
