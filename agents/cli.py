@@ -5,6 +5,7 @@ at once, and torch is imported only once the arguments are good (it takes second
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 from agents import ALGOS
@@ -68,9 +69,16 @@ def parse_eval_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def _quiet_known_warnings() -> None:
+    """TorchRL warns on every run that it was tested with another PettingZoo version; ours is pinned
+    in requirements/lock.txt and tested here (a process-wide filter: the commands' own, not the library's)."""
+    warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested using version", category=UserWarning)
+
+
 def train_main(argv: list[str] | None = None) -> None:
     """The pz-train command."""
     args = parse_train_args(argv)
+    _quiet_known_warnings()
     from agents.train import train
 
     train(args)
@@ -79,6 +87,7 @@ def train_main(argv: list[str] | None = None) -> None:
 def eval_main(argv: list[str] | None = None) -> None:
     """The pz-eval command."""
     args = parse_eval_args(argv)
+    _quiet_known_warnings()
     from agents.evaluate import run_cli
 
     run_cli(args)

@@ -61,11 +61,11 @@ class Validation:
 
     def _open(self) -> ma.MixedAutonomyEnv:
         if self._env is None:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # the worker-process notice: intended here
+            with warnings.catch_warnings():  # the worker-process notice (the first reset opens SUMO): intended
+                warnings.simplefilter("ignore", RuntimeWarning)
                 self._env = ma.parallel_env(self.scenario, **evaluation_overrides(self.scenario, PAPER_NOISE))
-            refs = {"none": self._means(None), "expert": self._means(expert_for(self._env)),
-                    "seeds": list(self.seeds), "metric": self.metric}
+                refs = {"none": self._means(None), "expert": self._means(expert_for(self._env)),
+                        "seeds": list(self.seeds), "metric": self.metric}
             (self.out / "validation.json").write_text(json.dumps(refs, indent=2))
         return self._env
 
