@@ -10,6 +10,12 @@ an evaluation seed is the mean over its training seeds (``agents.study.load_resu
 differences by evaluation seed ppo-attn - none, ppo-attn - ppo and ppo-attn - expert with 95%
 t-intervals and paired t-test p-values, and mean crashes per episode. A row is marked **beats none**
 when ppo-attn - none is positive with p < 0.05 and ppo-attn has no more crashes than none (mean).
+
+Then suite v5's recovered share of ``fault_delay_vh`` per variant and system (``leaderboard.stats``:
+1 - delay(system) / delay(none) per evaluation seed, IQM with a stratified-bootstrap 95% interval),
+with the paired t-test of ``fault_delay_vh`` against none and TTR. Issue 26's bar, per variant:
+ppo-attn's share is at least half the expert's (IQMs), its delay below none's at p < 0.05, and no
+more crashes than none (mean).
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from pathlib import Path
 
 from agents.study import load_plan, load_results, paired_arrays, paired_stat
 from agents.validation import headline_metric
+from leaderboard.stats import summarise
 
 SYSTEMS = ("none", "expert", "ppo", "ppo-attn")
 
@@ -50,6 +57,35 @@ def rows(plan, results) -> list[str]:
     return out
 
 
+def recovered_rows(plan, results) -> list[str]:
+    """The recovered-share table (see the module docstring)."""
+    out = ["| variant | system | recovered IQM [95% CI] | seeds | p (delay vs none) | TTR s | crashes - none | "
+           "issue 26's bar |", "|" + "---|" * 8]
+    for variant in plan.variants:
+        none = results.get(("none", variant))
+        if not none:
+            continue
+        shares = {}
+        for system in ("expert", "ppo", "ppo-attn"):
+            mine = results.get((system, variant))
+            if not mine:
+                continue
+            r = summarise({variant: mine}, {variant: none})
+            shares[system] = r["iqm"]
+            delay = paired_stat(*paired_arrays(mine, none, "fault_delay_vh"))
+            ttr = paired_arrays(mine, mine, "ttr_s")[0]
+            ttr_s = float(ttr.mean()) if len(ttr) else float("nan")
+            bar = ""
+            if system == "ppo-attn" and "expert" in shares:
+                met = (r["iqm"] >= 0.5 * shares["expert"] and delay.diff < 0 and delay.p < 0.05
+                       and not r["crash_diff"] > 0)
+                bar = "**met**" if met else "not met"
+            lo, hi = r["ci"]
+            out.append(f"| {variant} | {system} | {r['iqm']:+.2f} [{lo:+.2f}, {hi:+.2f}] | {r['counted']} | "
+                       f"{delay.p:.2g} | {ttr_s:.1f} | {r['crash_diff']:+.2f} | {bar} |")
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("out", type=Path, help="the pz-study output folder")
@@ -62,6 +98,9 @@ def main() -> None:
     print(f"Held-out evaluation seeds {plan.eval_seeds[0]}-{plan.eval_seeds[-1]} ({n}), training seeds "
           f"{list(plan.train_seeds)}, frames per run: {frames}; paired by evaluation seed.\n")
     print("\n".join(rows(plan, results)))
+    print("\nRecovered share of the faults' delay (suite v5; seeds where no recovery lost under 1% of the twin's "
+          "vehicle-hours are left out):\n")
+    print("\n".join(recovered_rows(plan, results)))
     cost = args.out / "cost.json"
     if cost.is_file():
         c = json.loads(cost.read_text())
