@@ -36,9 +36,8 @@ from leaderboard.suite import Suite, load_suite
 from mixedautonomy_env.config import ConfigError, merge_tables
 from mixedautonomy_env.networks import cache_root
 from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
-from mixedautonomy_env.protocol import evaluation_overrides
+from mixedautonomy_env.protocol import ActionRejectedError, evaluation_overrides, run_episode
 from mixedautonomy_env.scaleout import connect, run_tasks
-from mixedautonomy_env.wrappers import ActionHold
 
 
 def env_overrides(suite: Suite, scenario: str) -> dict[str, Any]:
@@ -118,36 +117,30 @@ def _episode(env: ma.MixedAutonomyEnv, submission: dict | None, box: Jail | None
              seed: int) -> dict[str, Any]:
     """One episode with a fresh policy process, told the episode's index (not its seed). A program
     with a ``hold`` (the submission's ``holds`` for the family) is asked once per decision, its
-    actions held in between (:class:`ActionHold`, as the evaluation protocol does)."""
-    hold = (submission or {}).get("holds", {}).get(env.config.family, 1)
-    stepper = ActionHold(env, hold) if hold != 1 else env
-    obs, infos = stepper.reset(seed=seed)
+    actions held in between (the evaluation protocol's :func:`run_episode`, which this calls)."""
     if submission is None:
-        while env.agents:
-            obs, _, _, _, infos = env.step({})
-        return dict(next(iter(infos.values()))["episode"])
+        return run_episode(env, None, seed)
+    hold = submission.get("holds", {}).get(env.config.family, 1)
     limits = suite.limits
     worker = PolicyWorker(submission, policy_spec(env), limits, jail=box)
+    spent = 0.0
+
+    def policy(obs: dict, infos: dict) -> dict:
+        nonlocal spent
+        t0 = time.perf_counter()
+        present = {a: bool(i["present"]) for a, i in infos.items()}
+        actions = worker.act(obs, present, env.state() if worker.wants_state else None)
+        spent += time.perf_counter() - t0
+        if spent > limits.episode_seconds:
+            raise ScoringError("timeout", f"the policy's calls took more than {limits.episode_seconds:g} s in "
+                                     "one episode (limits.episode_seconds)")
+        return actions
+
     try:
         worker.reset(index)
-        spent = 0.0
-        while env.agents:
-            actions = {}
-            if next(iter(infos.values()))["fault_active"]:
-                t0 = time.perf_counter()
-                present = {a: bool(i["present"]) for a, i in infos.items()}
-                actions = worker.act(obs, present, env.state() if worker.wants_state else None)
-                spent += time.perf_counter() - t0
-                if spent > limits.episode_seconds:
-                    raise ScoringError("timeout", f"the policy's calls took more than {limits.episode_seconds:g} s in "
-                                             "one episode (limits.episode_seconds)")
-            try:
-                obs, _, _, _, infos = stepper.step(actions)
-            except (ValueError, TypeError) as exc:  # the env's checks of actions
-                if not actions:
-                    raise
-                raise ScoringError("bad-action", "the env rejected an action", str(exc)) from exc
-        return dict(next(iter(infos.values()))["episode"])
+        return run_episode(env, policy, seed, hold=hold, with_infos=True)
+    except ActionRejectedError as exc:  # the env's checks of actions
+        raise ScoringError("bad-action", "the env rejected an action", str(exc)) from exc
     finally:
         worker.close()
 
