@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 import mixedautonomy_env as ma
+from agents import ALGOS
 from agents.checkpoint import CheckpointError, actor_from_checkpoint, checkpoint_hold, load_checkpoint
 from agents.cli import parse_eval_args
 from agents.export import META
@@ -225,7 +226,7 @@ def run_cli(args: argparse.Namespace) -> None:
     try:
         records = evaluate(None if args.algo in ("none", "expert") else args.checkpoint, args.scenario,
                            range(args.seed, args.seed + args.episodes),
-                           algo=args.algo if args.algo in ("ppo", "ppo-attn", "expert") else None,
+                           algo=args.algo if args.algo in (*ALGOS, "expert") else None,
                            noise=args.noise, render=args.render, device=args.device, workers=args.workers,
                            ray=args.ray)
     except (ConfigError, CheckpointError, ScaleOutError, ValueError) as exc:
