@@ -35,9 +35,9 @@ from mixedautonomy_env.scaleout import ScaleOutError
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--db", type=Path, default=Path("leaderboard.sqlite"))
-    p.add_argument("--suite", type=Path)
-    p.add_argument("--test-seeds", type=Path)
+    p.add_argument("--db", type=Path, default=Path("leaderboard.sqlite"), help="the results database")
+    p.add_argument("--suite", type=Path, help="a suite TOML (default: configs/leaderboard/suite.toml)")
+    p.add_argument("--test-seeds", type=Path, help="the operator's private test-split seeds (leaderboard/README.md)")
 
 
 def _ray(p: argparse.ArgumentParser) -> None:
