@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +55,14 @@ def load_checkpoint(path: str | Path, *, algo: str | None = None, family: str | 
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+        with warnings.catch_warnings():  # PyTorch's pickle-protocol notice on a file that is not ours
+            warnings.simplefilter("ignore", UserWarning)
+            state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # PyTorch's own text (weights_only advice, "file an issue") would mislead here
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        detail = f"{type(exc).__name__}: {first[:160]}" if first and "weights_only" not in first else type(exc).__name__
+        raise CheckpointError(f"{path} is not a readable checkpoint ({detail}); give a checkpoint that "
+                              "pz-train wrote (run/checkpoints/final.pt)") from exc
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a mixedautonomy checkpoint (format {FORMAT})")
     if algo is not None and state["algo"] != algo:
