@@ -222,6 +222,7 @@ class Trainer:
         log = _Log(self.out, keep_batches=batch_no)
         bar = _progress(self.cfg.frames, self.quiet)
         bar.update(self.frames)
+        bar.set_description(f"batch {batch_no + 1}/{batches} collecting")  # the first includes SUMO's start-up
         collector = self.collector(batch_no)
         every = self.cfg.curve_every
         validation = Validation(self.scenario.id, self.cfg.curve_episodes, self.out) if every > 0 else None
@@ -231,6 +232,7 @@ class Trainer:
                 batch_no += 1
                 self.frames += data.batch_size.numel()
                 returns += self._finished_returns(data)
+                bar.set_description(f"batch {batch_no}/{batches} updating")
                 stats = self.update(data)
                 collector.update_policy_weights_()
                 fps = (self.frames - start_frames) / (time.perf_counter() - start)
@@ -239,9 +241,12 @@ class Trainer:
                        "episodes": len(returns), **stats}
                 if validation is not None:
                     due = batch_no % every == 0 or (batch_no == batches and batches >= every)
+                    if due:
+                        bar.set_description(f"batch {batch_no}/{batches} validating")
                     row.update(validation(self.state()) if due else dict.fromkeys(validation.keys, float("nan")))
                 log.write(row)
                 bar.update(data.batch_size.numel())
+                bar.set_description(f"batch {batch_no + 1}/{batches} collecting" if batch_no < batches else "trained")
                 bar.set_postfix(fps=f"{fps:.0f}", ret=f"{row['mean_return']:.2f}", ctrl=f"{stats['control']:.0%}")
                 if batch_no % self.cfg.checkpoint_every == 0:
                     self.save(last)
@@ -587,6 +592,7 @@ def train(args: argparse.Namespace) -> Path:
     from agents.evaluate import evaluate, summary_table, write_records
     from agents.export import export_policy
 
+    logger.info("trained; exporting the policy and evaluating it on %d episodes", cfg.eval_episodes)
     export_policy(final, out / "policy.pt2")
     write_curves(out)
     seeds = range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes)
