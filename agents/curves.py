@@ -19,14 +19,15 @@ PANELS = (("val_mean_speed_kmh", "validation mean speed km/h"), ("val_outflow_vp
 
 def write_curves(run: Path) -> Path | None:
     """Plot each logged quantity of ``run/log.csv`` against frames into ``run/curves.png``; return its
-    path, or None when matplotlib is not installed (it comes with the ``leaderboard`` extra)."""
+    path, or None when matplotlib is not installed (it comes with the ``agents`` and ``leaderboard`` extras)."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        logger.info("matplotlib is not installed: no curves.png")
+        logger.warning("matplotlib is not installed, so no curves.png: pip install -c requirements/lock.txt "
+                       "'mixedautonomy[agents]' brings it")
         return None
     rows = list(csv.DictReader((run / "log.csv").open()))
     panels = [(key, title) for key, title in PANELS if rows and key in rows[0]]
