@@ -23,6 +23,7 @@ recorded in the database, its reason is printed to stderr; the raw detail is in 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -76,6 +77,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")  # each scenario as it finishes
     try:
         failed = _dispatch(args)
     except (ConfigError, SubmissionError, SandboxUnavailableError, ScaleOutError) as exc:

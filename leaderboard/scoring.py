@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import logging
 import multiprocessing
 import shutil
 import tarfile
@@ -39,6 +40,7 @@ from mixedautonomy_env.observations import CAV_FEATURES, LIGHT_FEATURES
 from mixedautonomy_env.protocol import ActionRejectedError, evaluation_overrides, run_episode
 from mixedautonomy_env.scaleout import connect, run_tasks
 
+logger = logging.getLogger(__name__)
 
 def env_overrides(suite: Suite, scenario: str) -> dict[str, Any]:
     """The evaluation protocol's overrides (default faults, the suite's noise, the gate) plus the suite's
@@ -237,6 +239,7 @@ def _run(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[
         results = []
         for task in tasks:
             results.append(task_fn(task))
+            _log_done(results[-1], len(results), len(tasks))
             if results[-1]["status"] != "complete":
                 break
         return results
@@ -259,9 +262,14 @@ def _run(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[
                     failure = ScoringError("scorer-error", f"a scoring worker process failed ({_name(exc)})",
                                       traceback.format_exc())
                     results.append(_failed(task, failure, None, 0))
+                _log_done(results[-1], len(results), len(tasks))
             if any(r["status"] != "complete" for r in results):
                 queue.clear()
     return results
+
+
+def _log_done(result: dict[str, Any], k: int, n: int) -> None:
+    logger.info("scenario %d/%d %s: %s, %d episodes", k, n, result["scenario"], result["status"], result["episodes"])
 
 
 def _run_ray(shared: dict[str, Any], suite: Suite, scenarios: tuple[str, ...], seeds: tuple[int, ...],
