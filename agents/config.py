@@ -60,8 +60,9 @@ advantages say otherwise:
   means together costs n times the KL. With 1.0 (and ``hold``) every training seed tried climbed to
   a push of +1.0 (merge) to +1.7 m/s^2 (figure eight), where the same runs without it stayed at
   +0.00 to +0.42 (``docs/learning/probes_2026-12-17``, section 4); on held-out seeds ppo-attn then
-  beats no recovery on both families, seen and unseen (the README's second learning study). It is
-  off by default so that runs and studies begun without it keep their settings. The deterministic
+  beat no recovery on both families, seen and unseen (``docs/results_v4.md``, the second learning
+  study). It is off in the algo defaults (runs and studies begun without it keep their settings) and
+  on in the figure eight's and the merge's per-family defaults (below). The deterministic
   action is unchanged (tanh of the location), so evaluation and export see no difference. Needs the
   joint ratio.
 * **Decision interval** (``hold``, default 1): the policy acts once per ``hold`` env steps and its
