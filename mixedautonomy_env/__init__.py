@@ -18,11 +18,13 @@ from mixedautonomy_env.scenarios import (
     registered_id,
     scenario_ids,
 )
+from mixedautonomy_env.single_agent import SingleAgentEnv
 
 __all__ = [
     "ConfigError",
     "MixedAutonomyEnv",
     "ScenarioConfig",
+    "SingleAgentEnv",
     "UnknownScenarioError",
     "env",
     "list_scenarios",
