@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -175,9 +176,9 @@ def test_a_failed_run_is_reported_and_the_study_goes_on(tmp_path, capsys, monkey
     def failing(self, run):
         task = real(self, run)
         if run.algo == "ppo":
-            task.commands = [[study.sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"]]
+            task.commands = [[sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"]]
         else:
-            task.commands = [[study.sys.executable, "-c", "pass"]]  # "trains" nothing: no checkpoint
+            task.commands = [[sys.executable, "-c", "pass"]]  # "trains" nothing: no checkpoint
         return task
 
     monkeypatch.setattr(study.Study, "train_task", failing)
