@@ -20,6 +20,8 @@ from torchrl.collectors import Collector
 from torchrl.envs import PettingZooWrapper, RewardSum, TransformedEnv
 
 import mixedautonomy_env as ma
+from agents.models import FEATURES
+from mixedautonomy_env.config import ConfigError
 from mixedautonomy_env.wrappers import ActionHold, NumericInfoWrapper
 
 
@@ -91,10 +93,25 @@ def make_env(scenario: str, overrides: dict[str, Any], fast: bool = True,
     set_composite_lp_aggregate(True).set()
     wrapper = FastPettingZooWrapper if fast else PettingZooWrapper
     env = ma.parallel_env(scenario, **overrides)
+    check_observation_sizes(env)
     env = SeedCycle(env, seeds) if seeds else env
     base = wrapper(env=NumericInfoWrapper(ActionHold(env, hold) if hold > 1 else env), return_state=False)
     keys = [(g, "reward") for g in base.group_map]
     return TransformedEnv(base, RewardSum(in_keys=keys, out_keys=[(g, "episode_reward") for g, _ in keys]))
+
+
+def check_observation_sizes(env: ma.MixedAutonomyEnv) -> None:
+    """The controller's models embed :data:`agents.models.FEATURES` values per agent kind: a
+    scenario whose registered observation functions give other sizes is a ConfigError saying so."""
+    for agent in env.possible_agents:
+        kind = "cav" if agent.startswith("cav") else "tl"
+        n = env.observation_space(agent).shape[0]
+        if n != FEATURES[kind]:
+            obs = env.config.observation
+            raise ConfigError(f"scenario {env.config.id!r}: the {kind} observation "
+                              f"{obs.cav if kind == 'cav' else obs.light!r} has {n} features; the recovery "
+                              f"controller's models take the default layout ({FEATURES[kind]}). Train your own "
+                              "model on it, or use observation='default' with pz-train")
 
 
 class SeededCollector(Collector):

@@ -11,6 +11,8 @@ This package never imports torch.
 
 from mixedautonomy_env.config import ConfigError, ScenarioConfig
 from mixedautonomy_env.env import MixedAutonomyEnv, env, parallel_env
+from mixedautonomy_env.observations import register_observation
+from mixedautonomy_env.rewards import register_reward
 from mixedautonomy_env.scenarios import (
     UnknownScenarioError,
     load_scenario,
@@ -30,6 +32,8 @@ __all__ = [
     "list_scenarios",
     "load_scenario",
     "parallel_env",
+    "register_observation",
+    "register_reward",
     "registered_id",
     "scenario_ids",
 ]

@@ -203,6 +203,17 @@ class Control:
 
 
 @dataclass(frozen=True)
+class Observation:
+    """What the agents see: a registered observation function per agent kind
+    (:func:`mixedautonomy_env.observations.register_observation`), checked when the scenario loads.
+    "default" is the suite's layout (9 CAV features, 11 light features; ``observations.CAV_FEATURES``
+    and ``LIGHT_FEATURES``), the one the shipped policies and the leaderboard expect."""
+
+    cav: str = "default"
+    light: str = "default"
+
+
+@dataclass(frozen=True)
 class Reward:
     """The shared team reward (paper eqs. 9-12).
 
@@ -219,7 +230,9 @@ class Reward:
     network mean speed v below that of the fault-free twin (see :class:`Recovery`) in the same step.
     """
 
-    kind: Literal["desired_velocity", "merge", "outflow"] = "desired_velocity"
+    # the family's terms: a registered reward (mixedautonomy_env.rewards.register_reward): the
+    # built-ins "desired_velocity", "merge" and "outflow", or your own, checked when the scenario loads
+    kind: str = "desired_velocity"
     target_velocity: float = 20.0  # m/s
     headway_weight: float = 0.1
     headway_threshold: float = 1.0  # s, time headway
@@ -362,6 +375,7 @@ class ScenarioConfig:
     human: VehicleType = field(default_factory=VehicleType)
     cav: VehicleType = field(default_factory=VehicleType)
     control: Control = field(default_factory=Control)
+    observation: Observation = field(default_factory=Observation)
     reward: Reward = field(default_factory=Reward)
     sumo: SumoOptions = field(default_factory=SumoOptions)
     faults: tuple[FaultSpec, ...] = ()  # the default fault schedule; [] switches injection off

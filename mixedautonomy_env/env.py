@@ -95,8 +95,9 @@ class MixedAutonomyEnv(ParallelEnv):
         self._n_cav, self._n_tl = cfg.control.cav_slots, len(spec.lights)
         self.possible_agents = [f"cav_{i}" for i in range(self._n_cav)] + [f"tl_{i}" for i in range(self._n_tl)]
         self.agents: list[str] = []
-        cav_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.CAV_FEATURES),), np.float32)
-        tl_obs = gymnasium.spaces.Box(0.0, 1.0, (len(obs_mod.LIGHT_FEATURES),), np.float32)
+        self._cav_obs = obs_mod.observation_kind("cav", cfg.observation.cav)
+        self._tl_obs = obs_mod.observation_kind("light", cfg.observation.light)
+        cav_obs, tl_obs = self._cav_obs.space(), self._tl_obs.space()
         cav_act = gymnasium.spaces.Box(-cfg.control.max_decel, cfg.control.max_accel, (1,), np.float32)
         self._programme = cfg.control.light_action == "programme"
         tl_act = gymnasium.spaces.Discrete(3 if self._programme else 2)
@@ -565,13 +566,13 @@ class MixedAutonomyEnv(ParallelEnv):
         return self._rows
 
     def _observe(self, snap: Snapshot, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Every agent's observation, from the scenario's registered observation functions."""
         out: dict[str, np.ndarray] = {}
+        inputs = obs_mod.ObservationInputs(snap, rows, self._lane_feats, self._lights, self.config)
         if self._n_cav:
-            cav = obs_mod.cav_observations(snap, rows, self._lane_feats)
-            out.update(zip(self.possible_agents[: self._n_cav], cav))
+            out.update(zip(self.possible_agents[: self._n_cav], self._cav_obs(inputs, self._n_cav)))
         if self._n_tl:
-            tl = obs_mod.light_observations(snap, self._lights)
-            out.update(zip(self.possible_agents[self._n_cav:], tl))
+            out.update(zip(self.possible_agents[self._n_cav:], self._tl_obs(inputs, self._n_tl)))
         return out
 
     def _reward(self, snap: Snapshot, rows: np.ndarray, crashes: int = 0, twin_gap: float = 0.0
@@ -582,7 +583,7 @@ class MixedAutonomyEnv(ParallelEnv):
         used = rows[rows >= 0]
         speeds, gaps = snap.cav_speed[used], snap.cav_leader_gap[used]
         return team_reward(self.config.reward, snap.speed, bool(snap.collisions), outflow,
-                           self._entry_lanes, speeds, gaps, crashes, twin_gap)
+                           self._entry_lanes, speeds, gaps, crashes, twin_gap, snap)
 
     def _infos(self, rows: np.ndarray, terms: dict[str, float], under_control: bool,
                events: tuple[FaultEvent, ...]) -> dict[str, dict[str, Any]]:

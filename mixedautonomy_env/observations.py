@@ -12,12 +12,18 @@ one), seconds in the current state, yellow flag, then halting vehicles and mean 
 south, east and north approaches.
 
 ``state()`` follows Flow's centralized layout per family (see the ``*_state`` functions).
+
+These two layouts are the registered observations named "default"; a scenario can pick another
+registered one per agent kind (``observation={"cav": ..., "light": ...}``, see
+:func:`register_observation`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import gymnasium
 import numpy as np
 
 from mixedautonomy_env.kernel import LOOKAHEAD, NetworkInfo, Snapshot
@@ -94,3 +100,111 @@ def light_observations(snap: Snapshot, lights: LightController) -> np.ndarray:
     out[:, 3:7] = snap.approach_halting / QUEUE_SCALE
     out[:, 7:11] = snap.approach_speed / SPEED_SCALE
     return out.clip(0.0, 1.0, out=out)
+
+
+# -- registered observation functions --------------------------------------------------------------
+@dataclass(frozen=True)
+class ObservationInputs:
+    """What an observation function sees after an env step.
+
+    ``snapshot``: the step's :class:`~mixedautonomy_env.kernel.Snapshot`; ``slot_rows[i]``: CAV slot
+    i's row in the snapshot's CAV arrays, -1 for an empty slot; ``lanes``: the network's
+    :class:`LaneTable`; ``lights``: the :class:`~mixedautonomy_env.lights.LightController` (None
+    without lights); ``config``: the :class:`~mixedautonomy_env.config.ScenarioConfig`.
+    """
+
+    snapshot: Snapshot
+    slot_rows: np.ndarray
+    lanes: LaneTable
+    lights: LightController | None
+    config: object
+
+
+@dataclass(frozen=True)
+class ObservationKind:
+    """A registered observation function for one agent kind ("cav" or "light").
+
+    ``fn(inputs)`` returns one row per agent of that kind - [cav slots, len(features)] or
+    [lights, len(features)] - with every value in [``low``, ``high``]; the env casts it to float32
+    and refuses a wrong shape. The agents' observation space is Box(low, high, (len(features),)).
+    """
+
+    agent: str
+    name: str
+    features: tuple[str, ...]
+    fn: Callable[[ObservationInputs], np.ndarray]
+    low: float = 0.0
+    high: float = 1.0
+
+    def space(self) -> gymnasium.spaces.Box:
+        """The observation space of one agent of this kind."""
+        return gymnasium.spaces.Box(self.low, self.high, (len(self.features),), np.float32)
+
+    def __call__(self, inputs: ObservationInputs, n: int) -> np.ndarray:
+        """``fn(inputs)`` as float32, checked to be [n, len(features)]."""
+        out = np.asarray(self.fn(inputs), dtype=np.float32)
+        if out.shape != (n, len(self.features)):
+            raise ValueError(f"observation function {self.name!r} ({self.agent}) returned shape {out.shape}, "
+                             f"expected {(n, len(self.features))} (one row per {self.agent} agent, one column per "
+                             "feature)")
+        return out
+
+
+AGENT_KINDS = ("cav", "light")
+_KINDS: dict[tuple[str, str], ObservationKind] = {}
+
+
+def register_observation(name: str, agent: str, features: Sequence[str], low: float = 0.0, high: float = 1.0
+                         ) -> Callable[[Callable[[ObservationInputs], np.ndarray]], Callable]:
+    """Decorator: register ``fn(inputs: ObservationInputs) -> array`` as the observation ``name`` of
+    ``agent`` ("cav" or "light") agents, one column per name in ``features``; a scenario picks it
+    with ``observation={"cav": name}`` (or ``"light"``). A name already registered for that agent
+    kind is a ValueError. Example::
+
+        @register_observation("speed_only", "cav", ["speed"])
+        def speed_only(x):
+            out = np.zeros((len(x.slot_rows), 1))
+            used = x.slot_rows >= 0
+            out[used, 0] = x.snapshot.cav_speed[x.slot_rows[used]] / SPEED_SCALE
+            return out
+    """
+    if agent not in AGENT_KINDS:
+        raise ValueError(f"agent must be one of {AGENT_KINDS}, got {agent!r}")
+    features = tuple(features)
+    if not isinstance(name, str) or not name or not features or not all(isinstance(f, str) for f in features):
+        raise ValueError("an observation needs a non-empty name and a non-empty list of feature names")
+    if not low < high:
+        raise ValueError(f"low must be below high, got {low} and {high}")
+
+    def add(fn: Callable[[ObservationInputs], np.ndarray]) -> Callable:
+        if (agent, name) in _KINDS:
+            raise ValueError(f"{agent} observation {name!r} is already registered; pick another name or "
+                             "unregister_observation it first")
+        _KINDS[agent, name] = ObservationKind(agent, name, features, fn, float(low), float(high))
+        return fn
+
+    return add
+
+
+def unregister_observation(name: str, agent: str) -> None:
+    """Remove ``agent``'s observation ``name`` (KeyError if it is not registered)."""
+    del _KINDS[agent, name]
+
+
+def observation_kinds(agent: str) -> tuple[str, ...]:
+    """The observation names registered for ``agent`` ("cav" or "light"), sorted."""
+    return tuple(sorted(name for kind, name in _KINDS if kind == agent))
+
+
+def observation_kind(agent: str, name: str) -> ObservationKind:
+    """``agent``'s registered observation ``name``; a KeyError naming the registered ones otherwise."""
+    try:
+        return _KINDS[agent, name]
+    except KeyError:
+        raise KeyError(f"{agent} observation {name!r} is not registered; registered: "
+                       f"{', '.join(observation_kinds(agent))} (add one with "
+                       "mixedautonomy_env.observations.register_observation)") from None
+
+
+register_observation("default", "cav", CAV_FEATURES)(lambda x: cav_observations(x.snapshot, x.slot_rows, x.lanes))
+register_observation("default", "light", LIGHT_FEATURES)(lambda x: light_observations(x.snapshot, x.lights))

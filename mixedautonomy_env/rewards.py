@@ -3,12 +3,28 @@
 Pure functions of speeds, headways, arrival and crash counts; :func:`team_reward` returns
 ``(reward, terms)`` where the named terms add up to the reward and go to
 ``infos[agent]["reward_terms"]``.
+
+A reward kind (``reward.kind`` of a scenario) is a registered function from :class:`RewardInputs`
+to its named terms; the built-ins are ``desired_velocity``, ``merge`` and ``outflow``. Your own::
+
+    from mixedautonomy_env.rewards import register_reward
+
+    @register_reward("slow_is_bad")
+    def slow_is_bad(x):  # x: RewardInputs
+        return {"mean_speed": float(x.speeds.mean()) / 30.0 if len(x.speeds) else 0.0}
+
+    env = mixedautonomy_env.parallel_env("merge_1", reward={"kind": "slow_is_bad"})
+
+The recovery terms (``crash_penalty``, ``twin_gap``) are added to any kind's terms by
+:func:`team_reward`, as their weights say.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -72,12 +88,97 @@ def relative_gap(speed: float, twin_speed: float) -> float:
     return max(twin_speed - speed, 0.0) / twin_speed
 
 
+@dataclass(frozen=True)
+class RewardInputs:
+    """What a reward kind sees in one env step (all speeds m/s, gaps m).
+
+    ``speeds``: every vehicle in the network; ``crashed``: a collision happened this step;
+    ``outflow_vph``: arrivals over the last ``cfg.outflow_window`` s, veh/h; ``entry_lanes``: lanes
+    of the main entry; ``cav_speeds``/``cav_gaps``: the controlled CAVs and their leader gaps (inf
+    with no leader); ``cfg``: the scenario's :class:`~mixedautonomy_env.config.Reward` table;
+    ``snapshot``: the step's full :class:`~mixedautonomy_env.kernel.Snapshot` (None outside an env).
+    """
+
+    cfg: Reward
+    speeds: np.ndarray
+    crashed: bool
+    outflow_vph: float
+    entry_lanes: int
+    cav_speeds: np.ndarray
+    cav_gaps: np.ndarray
+    snapshot: object | None = None
+
+
+RewardKind = Callable[[RewardInputs], dict[str, float]]
+_KINDS: dict[str, RewardKind] = {}
+
+
+def register_reward(name: str) -> Callable[[RewardKind], RewardKind]:
+    """Decorator: register ``fn(inputs: RewardInputs) -> {term: value}`` as reward kind ``name``
+    (the reward is the sum of the terms). A name already registered is a ValueError."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"a reward kind's name must be a non-empty string, got {name!r}")
+
+    def add(fn: RewardKind) -> RewardKind:
+        if name in _KINDS:
+            raise ValueError(f"reward kind {name!r} is already registered ({_KINDS[name].__qualname__}); "
+                             "pick another name or unregister_reward it first")
+        if not callable(fn):
+            raise TypeError(f"reward kind {name!r} must be callable, got {type(fn).__name__}")
+        _KINDS[name] = fn
+        return fn
+
+    return add
+
+
+def unregister_reward(name: str) -> None:
+    """Remove reward kind ``name`` (KeyError if it is not registered)."""
+    del _KINDS[name]
+
+
+def reward_kinds() -> tuple[str, ...]:
+    """The registered reward kinds, sorted."""
+    return tuple(sorted(_KINDS))
+
+
+def reward_kind(name: str) -> RewardKind:
+    """The function of reward kind ``name``; a KeyError naming the registered kinds otherwise."""
+    try:
+        return _KINDS[name]
+    except KeyError:
+        raise KeyError(f"reward kind {name!r} is not registered; registered: {', '.join(reward_kinds())} "
+                       "(add one with mixedautonomy_env.rewards.register_reward)") from None
+
+
+@register_reward("outflow")
+def _outflow(x: RewardInputs) -> dict[str, float]:
+    """Eq. 9: outflow_vph / (``outflow_per_lane`` x entry lanes)."""
+    return {"outflow": x.outflow_vph / (x.cfg.outflow_per_lane * x.entry_lanes)}
+
+
+@register_reward("desired_velocity")
+def _desired_velocity(x: RewardInputs) -> dict[str, float]:
+    """Eqs. 11, 12: Flow's desired_velocity, 0 in a step with a collision when ``zero_on_crash``."""
+    crashed = x.crashed and x.cfg.zero_on_crash
+    return {"desired_velocity": 0.0 if crashed else desired_velocity(x.speeds, x.cfg.target_velocity)}
+
+
+@register_reward("merge")
+def _merge(x: RewardInputs) -> dict[str, float]:
+    """Eq. 10: desired_velocity plus -``headway_weight`` x the CAVs' summed time-headway shortfall."""
+    terms = _desired_velocity(x)
+    terms["headway_penalty"] = -x.cfg.headway_weight * headway_penalty(x.cav_speeds, x.cav_gaps,
+                                                                      x.cfg.headway_threshold)
+    return terms
+
+
 def team_reward(cfg: Reward, speeds: np.ndarray, crashed: bool, outflow_vph: float, entry_lanes: int,
                 cav_speeds: np.ndarray, cav_gaps: np.ndarray, crashes: int | None = None,
-                twin_gap: float = 0.0) -> tuple[float, dict[str, float]]:
+                twin_gap: float = 0.0, snapshot: object | None = None) -> tuple[float, dict[str, float]]:
     """The reward of one env step and its named terms; the reward is the sum of the terms.
 
-    The family's terms (the paper's reward, ``cfg.kind``):
+    First the terms of the reward kind ``cfg.kind`` (:func:`register_reward`); the built-ins, the
+    paper's rewards:
 
     * ``outflow``: outflow_vph / (``outflow_per_lane`` x entry lanes) (eq. 9);
     * ``desired_velocity``: Flow's desired_velocity (eqs. 11, 12), 0 in a step with a collision when
@@ -85,7 +186,7 @@ def team_reward(cfg: Reward, speeds: np.ndarray, crashed: bool, outflow_vph: flo
     * ``merge``: ``desired_velocity`` + ``headway_penalty`` = -``headway_weight`` x the CAVs' summed
       time-headway shortfall below ``headway_threshold`` (eq. 10).
 
-    Then the recovery terms, each present only when its weight is > 0 (weight 0 gives the paper's
+    Then the recovery terms, each present only when its weight is > 0 (weight 0 gives the kind's
     reward exactly):
 
     * ``crash_penalty`` = -``crash_weight`` x ``crashes`` (new colliding vehicle pairs this step;
@@ -93,18 +194,11 @@ def team_reward(cfg: Reward, speeds: np.ndarray, crashed: bool, outflow_vph: flo
     * ``twin_gap`` = -``twin_gap_weight`` x ``twin_gap``, the relative speed gap to the fault-free
       twin (:func:`relative_gap`, in [0, 1]).
 
-    ``speeds``: all vehicles (m/s); ``crashed``: a collision happened this step; ``outflow_vph``:
-    the windowed outflow; ``cav_speeds``/``cav_gaps``: controlled CAVs and their leader gaps (m).
+    The arguments are :class:`RewardInputs`'s fields.
     """
-    if cfg.kind == "outflow":
-        r = outflow_vph / (cfg.outflow_per_lane * entry_lanes)
-        terms = {"outflow": r}
-    else:
-        dv = 0.0 if (crashed and cfg.zero_on_crash) else desired_velocity(speeds, cfg.target_velocity)
-        terms = {"desired_velocity": dv}
-        if cfg.kind == "merge":
-            terms["headway_penalty"] = -cfg.headway_weight * headway_penalty(cav_speeds, cav_gaps,
-                                                                             cfg.headway_threshold)
+    inputs = RewardInputs(cfg, np.asarray(speeds, dtype=float), crashed, outflow_vph, entry_lanes,
+                          cav_speeds, cav_gaps, snapshot)
+    terms = dict(reward_kind(cfg.kind)(inputs))
     n = int(crashed) if crashes is None else crashes
     if cfg.crash_weight > 0:
         terms["crash_penalty"] = -cfg.crash_weight * n if n else 0.0

@@ -6,6 +6,7 @@ registered as ``mixedautonomy/<id>-v<VERSION>``; bump ``VERSION`` whenever behav
 
 from __future__ import annotations
 
+import difflib
 import os
 import re
 import tomllib
@@ -22,6 +23,8 @@ from mixedautonomy_env.config import (
     validate_scenario,
 )
 from mixedautonomy_env.faults import target_problem
+from mixedautonomy_env.observations import observation_kinds
+from mixedautonomy_env.rewards import reward_kinds
 
 NAMESPACE = "mixedautonomy"
 VERSION = 0
@@ -116,10 +119,25 @@ def checked_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
     and every fault's target can match something in its network and demand
     (:func:`~mixedautonomy_env.faults.target_problem`); else :class:`ConfigError`."""
     cfg = validate_scenario(cfg)
-    problem = target_problem(cfg) if cfg.faults else None
+    problem = plugin_problem(cfg) or (target_problem(cfg) if cfg.faults else None)
     if problem:
         raise ConfigError(f"scenario {cfg.id!r}: {problem}")
     return cfg
+
+
+def plugin_problem(cfg: ScenarioConfig) -> str | None:
+    """What is wrong with the scenario's registered names (reward kind, observation functions), or None."""
+    names = [("reward.kind", cfg.reward.kind, reward_kinds())]
+    names += [(f"observation.{agent}", getattr(cfg.observation, agent), observation_kinds(agent))
+              for agent in ("cav", "light")]
+    for key, name, known in names:
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            how = "rewards.register_reward" if key == "reward.kind" else "observations.register_observation"
+            return (f"{key} {name!r} is not registered{hint}. Registered: {', '.join(known)} "
+                    f"(add your own with mixedautonomy_env.{how})")
+    return None
 
 
 def register_all() -> None:

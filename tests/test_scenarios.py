@@ -107,7 +107,8 @@ def test_overrides_are_validated():
         ma.load_scenario("merge_0", {"demand.inflow": True})
     with pytest.raises(ConfigError, match=r"network.lanes must have 3 entries"):
         ma.load_scenario("bottleneck_0", {"network.lanes": [4, 2]})
-    with pytest.raises(ConfigError, match="reward.kind must be one of"):
+    with pytest.raises(ConfigError, match="reward.kind .speed. is not registered. Registered: desired_velocity, merge, "
+                                          "outflow"):
         ma.load_scenario("merge_0", {"reward.kind": "speed"})
     with pytest.raises(ConfigError, match="horizon must be > 0"):
         ma.load_scenario("merge_0", {"horizon": 0})
