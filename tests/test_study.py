@@ -16,6 +16,8 @@ import pytest
 
 from agents import study
 
+ROOT = Path(__file__).resolve().parents[1]
+
 TABLES = ("table01_07_variants", "table04_rq1_overall", "table05_nsr", "table06_rq1_seen", "table08_rq2_unseen",
           "table09_preservation", "table10_rq2_overall", "table11_ttest", "table12_rq3_emissions",
           "table_fig10_equity_speed_cv", "recovered_share")
@@ -80,10 +82,13 @@ def test_shipped_plans_load():
     assert paper.references == ("none", "expert")
     est = study.Study(paper, Path("unused"), workers=2).estimate()
     assert est["training_runs"] == 22 and est["eval_episodes"] == 3700
-    # the target is 6 h on the 2 cores; with the rates measured in the plan's own runs the
-    # estimate is ~9.0 h (configs/study/paper.toml says what bounds it), so only its parts are checked
     assert est["total_cpu_s"] == pytest.approx(est["train_cpu_s"] + est["eval_cpu_s"])
     assert est["train_cpu_s"] > est["eval_cpu_s"] > 0
+    # the estimate is the plan's own measured spend to within a quarter (docs/study/paper/cost.json,
+    # 21.6 CPU-h; configs/study/paper.toml says why the estimate is lower): rates that drift from what
+    # the runs cost make this fail
+    spent = json.loads((ROOT / "docs" / "study" / "paper" / "cost.json").read_text())["total_cpu_s"]
+    assert 0.75 < est["total_cpu_s"] / spent < 1.25, (est["total_cpu_s"], spent)
 
 
 def test_statistics_and_marks():
