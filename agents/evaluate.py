@@ -111,7 +111,8 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
 
     ``workers`` > 1 spreads the episodes over that many local processes, ``ray`` over a Ray cluster
     (see :mod:`mixedautonomy_env.scaleout`); the records are the same either way. ``render`` needs
-    the episodes in this process (``workers=1``, no ``ray``)."""
+    the episodes in this process (``workers=1``, no ``ray``); it animates the first scenario's first
+    episode with a recovery window (see :class:`RenderChoice`)."""
     source = load_policy_source(checkpoint, algo) if checkpoint is not None else None
     scenarios, seeds = list(scenarios), list(seeds)
     for sid in scenarios:
@@ -120,7 +121,7 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
             raise CheckpointError(f"{checkpoint} was trained on the {source['family']} family ({source['scenario']});"
                                   f" it cannot drive {sid} ({family})")
     if render is not None and (workers > 1 or ray is not None):
-        raise ValueError("--render writes the first episode from this process: use it without --workers/--ray")
+        raise ValueError("--render picks and writes an episode from this process: use it without --workers/--ray")
     base = {"source": source, "expert": algo == "expert", "noise": noise, "device": device,
             "checkpoint": str(checkpoint) if checkpoint else None}
     tasks = [{**base, "scenario": sid, "seeds": chunk, "render": render if i == 0 and j == 0 else None}
@@ -162,18 +163,74 @@ def _episodes(task: dict[str, Any]) -> list[dict]:
                           **evaluation_overrides(sid, task["noise"], "on_faults" if policy or expert else "never"))
     name = source["algo"] if source else "expert" if expert else "none"
     records = []
+    choice = RenderChoice() if render is not None else None
     try:
         act = episode_policy(env, policy, expert)
-        for i, seed in enumerate(task["seeds"]):
-            frames = [] if render is not None and i == 0 else None
+        for seed in task["seeds"]:
+            frames = [] if choice is not None and not choice.done else None
             metrics = run_episode(env, act, int(seed), frames, hold=policy.hold if policy is not None else 1)
             if frames:
-                save_gif(frames, render, env.metadata["render_fps"])
+                choice.offer(int(seed), frames, env)
             records.append({"scenario": sid, "seed": int(seed), "algo": name, "checkpoint": task["checkpoint"],
                             "noise": task["noise"], **metrics})
     finally:
         env.close()
+    if choice is not None and choice.frames:
+        fps = env.metadata["render_fps"]
+        save_gif(choice.frames, render, fps)
+        mp4 = render.with_suffix(".mp4")
+        also = f" and {mp4}" if render.suffix.lower() != ".mp4" and save_mp4(choice.frames, mp4, fps) else ""
+        print(f"animation: {render}{also}: {sid} {choice.message()}")
     return records
+
+
+class RenderChoice:
+    """Which evaluated episode ``--render`` animates: the first with a recovery window; where none
+    has one, the first with an injected fault (the evaluation's sensor noise, on in every episode,
+    aside); where none has either, the first. Episodes are offered in seed order; ``done`` once one
+    with a window is found (later episodes need no frames)."""
+
+    def __init__(self) -> None:
+        self.seeds: list[tuple[int, int]] = []  # (seed, rank) of every episode offered
+        self.seed: int | None = None
+        self.rank = -1
+        self.frames: list[np.ndarray] = []
+
+    @property
+    def done(self) -> bool:
+        return self.rank == 2
+
+    def offer(self, seed: int, frames: list[np.ndarray], env: ma.MixedAutonomyEnv) -> None:
+        """An episode just run on ``env`` (its windows and injections are still there) and its frames."""
+        faults = any(i.detail == "start" and i.kind != "sensor_noise" for i in env.injection_log)
+        rank = 2 if env.recovery_windows else 1 if faults else 0
+        self.seeds.append((seed, rank))
+        if rank > self.rank:
+            self.seed, self.rank, self.frames = seed, rank, frames
+
+    def message(self) -> str:
+        """Which seed was picked and why, in words."""
+        offered = [s for s, _ in self.seeds]
+        earlier = offered[:offered.index(self.seed)]
+        if self.rank == 2 and not earlier:
+            return f"seed {self.seed}, the first evaluated episode, has a recovery window"
+        if self.rank == 2:
+            return (f"seed {self.seed} is the first evaluated episode with a recovery window "
+                    f"({_seed_list(earlier)}: no window)")
+        if self.rank == 1:
+            return (f"no evaluated episode ({_seed_list(offered)}) opened a recovery window; seed {self.seed} "
+                    "is the first with an injected fault")
+        return (f"no evaluated episode ({_seed_list(offered)}) had a recovery window or an injected fault: "
+                f"seed {self.seed}, the first")
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """'seed 3', 'seeds 0-2' (consecutive) or 'seeds 0, 4, 9'."""
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    if seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"seeds {seeds[0]}-{seeds[-1]}"
+    return "seeds " + ", ".join(map(str, seeds))
 
 
 def save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
@@ -182,6 +239,23 @@ def save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
 
     images = [Image.fromarray(f) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+
+def save_mp4(frames: list[np.ndarray], path: Path, fps: int) -> bool:
+    """Write rgb frames as an H.264 MP4 where imageio and its ffmpeg are installed (optional, not in
+    any extra); return whether it was written (False, quietly, otherwise)."""
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        return False
+    h, w = frames[0].shape[:2]
+    even = [np.pad(f, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge") for f in frames]  # yuv420p: even sides
+    try:
+        imageio.mimwrite(path, even, fps=fps, codec="libx264", macro_block_size=1)
+    except Exception:  # noqa: BLE001 - no ffmpeg backend (imageio-ffmpeg) or no encoder: skip it
+        path.unlink(missing_ok=True)
+        return False
+    return True
 
 
 def write_records(records: list[dict], path: Path) -> None:
@@ -235,8 +309,6 @@ def run_cli(args: argparse.Namespace) -> None:
     write_records(records, args.out)
     print(summary_table(records))
     print(f"records: {args.out}")
-    if args.render is not None:
-        print(f"animation (first episode): {args.render}")
 
 
 if __name__ == "__main__":

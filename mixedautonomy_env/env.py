@@ -468,19 +468,19 @@ class MixedAutonomyEnv(ParallelEnv):
                                           self._outflow_state.vph()))
 
     def render(self) -> np.ndarray | None:
-        """A top-down RGB image (H, W, 3) uint8 of the current state when render_mode='rgb_array'; a red
-        border marks an open recovery window."""
+        """A top-down RGB image (H, W, 3) uint8 of the current state when render_mode='rgb_array': a
+        header with the scenario, the clock, the recovery window and the active faults, the map (speed
+        colours, CAV and human shapes, signals, fault markers) and a legend (docs/rendering.md)."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
         if self._snap is None:
             raise RuntimeError("render() needs a running episode; call reset() first")
-        from mixedautonomy_env.render import Renderer
+        from mixedautonomy_env.render import Renderer, overlay
 
         if self._renderer is None:
             self._renderer = Renderer(self._sim.lane_shapes(), self._info)
-        border = (230, 40, 40) if self._recovery.open else None  # a red frame while a fault window is open
-        return self._renderer.draw(self._sim.positions(), self._snap.light_state, border)
+        return self._renderer.draw(self._sim.positions(), self._snap.light_state, overlay(self))
 
     def close(self) -> None:
         if self._sim is not None:
