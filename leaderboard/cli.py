@@ -3,11 +3,17 @@
     pz-leaderboard score SUBMISSION_DIR [--split dev|test|unseen] [--workers N | --ray ADDRESS] [--trusted]
     pz-leaderboard baselines [--split ...] [--workers N | --ray ADDRESS] [--only none ppo ppo-attn]
     pz-leaderboard show [--split dev]
-    pz-leaderboard render --out DIR [--splits dev unseen]
+    pz-leaderboard render --out DIR [--splits dev unseen] [--records DIR]
+    pz-leaderboard export --out DIR [--splits dev unseen]
     pz-leaderboard validate SUBMISSION_DIR
 
 Common options: ``--db FILE`` (default leaderboard.sqlite), ``--suite FILE`` (default
 configs/leaderboard/suite.toml), ``--test-seeds FILE`` (or $MIXEDAUTONOMY_TEST_SEEDS).
+
+``export`` writes the board's inputs (the runs it shows and their scored episodes, public fields only;
+never the test split) as files to commit, e.g. ``leaderboard/records/``; ``render --records DIR``
+rebuilds the board from such a folder instead of the database, byte for byte the same
+(:mod:`leaderboard.records`).
 
 ``score`` runs the submission in the bubblewrap sandbox (``leaderboard/README.md``); it stops with
 exit status 2 before recording anything when bwrap is missing or cannot build the sandbox here.
@@ -27,7 +33,7 @@ import logging
 import sys
 from pathlib import Path
 
-from leaderboard import board, reasons, scoring, store
+from leaderboard import board, reasons, records, scoring, store
 from leaderboard.sandbox import SandboxUnavailableError
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import SPLITS, load_suite, read_test_seeds
@@ -69,6 +75,11 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="write leaderboard.md, index.html and plots")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--splits", nargs="+", choices=SPLITS, default=["dev", "unseen"])
+    p.add_argument("--records", type=Path, help="render from a folder written by 'export' instead of the database")
+    _common(p)
+    p = sub.add_parser("export", help="write the board's runs and episodes as files (for render --records)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--splits", nargs="+", choices=records.EXPORTABLE, default=["dev", "unseen"])
     _common(p)
     p = sub.add_parser("validate", help="check a submission's manifest and files")
     p.add_argument("submission", type=Path)
@@ -114,9 +125,19 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
         conn = store.connect(args.db)
         store.reap_dead(conn)
         print(board.text_table(board.standings(conn, suite, args.split)))
-    else:
+    elif args.command == "export":
+        if not args.db.is_file():  # store.connect would create an empty one
+            raise ConfigError(f"export: no database {args.db}")
         conn = store.connect(args.db)
         store.reap_dead(conn)
+        for path in records.export(conn, suite, tuple(args.splits), args.out):
+            print(path)
+    else:
+        if args.records is not None:
+            conn = records.load(args.records, suite, tuple(args.splits))
+        else:
+            conn = store.connect(args.db)
+            store.reap_dead(conn)
         for path in board.render(conn, suite, tuple(args.splits), args.out):
             print(path)
     return failed

@@ -11,14 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leaderboard import board, reasons, scoring, store
+from leaderboard import board, reasons, records, scoring, store
 from leaderboard.stats import composite, iqm, probability_of_improvement, stratified_bootstrap
 from leaderboard.submission import SubmissionError, load_submission
 from leaderboard.suite import load_suite, read_test_seeds
 from mixedautonomy_env.config import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
-SUITE = load_suite(Path(__file__).parent / "data" / "suite_small.toml")
+SUITE_FILE = Path(__file__).parent / "data" / "suite_small.toml"
+SUITE = load_suite(SUITE_FILE)
 HEURISTIC = ROOT / "leaderboard" / "examples" / "heuristic"
 
 MANIFEST = """name = "{name}"
@@ -296,6 +297,95 @@ def test_rendered_page_contains_every_entry(db, tmp_path):
     for run in store.latest_runs(conn, "dev", SUITE.version):
         assert run["name"] in page and run["name"] in md
     assert any(f.suffix == ".png" for f in files) and all(f.exists() for f in files)
+
+
+def _board_files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_the_board_renders_the_same_from_its_exported_records(db, tmp_path):
+    """pz-leaderboard export writes what the board reads (per split the latest finished run of each
+    entry and its episodes, public fields only, never the test split); render --records rebuilds
+    leaderboard.md, index.html and the plots byte for byte; the same database exports the same bytes."""
+    from leaderboard.cli import main as cli
+
+    path = tmp_path / "board.sqlite"  # the scored references of the module's database, and more
+    with sqlite3.connect(db) as src, sqlite3.connect(path) as dst:
+        src.backup(dst)
+    conn = store.connect(path)
+    none = next(r for r in store.latest_runs(conn, "dev", SUITE.version) if r["name"] == "none")
+    metrics = store.episodes(conn, none["id"])[0]
+    metrics = {k: v for k, v in metrics.items() if k not in ("scenario", "seed", "composite")}
+
+    def run(name, split, status, reason=None, scale=1.0, info=None):
+        rid = store.start_run(conn, name=name, kind="submission", algorithm="hand", digest="d-" + name, split=split,
+                              suite_version=SUITE.version, versions={"numpy": "1"}, info=info or {})
+        for seed in SUITE.seeds("dev"):
+            m = {**metrics, "fault_delay_vh": (metrics.get("fault_delay_vh") or 1.0) * scale}
+            store.add_episode(conn, rid, "figure_eight_unseen" if split == "unseen" else "figure_eight_1", seed,
+                              float(seed) * scale, m)
+        if status != "running":
+            store.finish_run(conn, rid, status, reason)
+        return rid
+
+    superseded = run("twice", "dev", "complete", scale=3.0)
+    run("twice", "dev", "complete", scale=0.5, info={"contact": "secret@example.org"})
+    run("broken <b>", "dev", "failed", reason="policy-error: RuntimeError in act() (scenario figure_eight_1, "
+        "episode 0)")
+    run("none", "unseen", "complete")
+    run("unseen-entry", "unseen", "complete", scale=0.8)
+    hidden = [run("private", "test", "complete"), run("in-flight", "dev", "running")]
+    conn.close()
+
+    common = ["--db", str(path), "--suite", str(SUITE_FILE)]
+    cli(["render", *common, "--out", str(tmp_path / "from_db")])
+    cli(["export", *common, "--out", str(tmp_path / "records")])
+    cli(["render", "--records", str(tmp_path / "records"), "--suite", str(SUITE_FILE), "--out",
+         str(tmp_path / "from_records")])
+    from_db, from_records = _board_files(tmp_path / "from_db"), _board_files(tmp_path / "from_records")
+    assert from_records == from_db and {"leaderboard.md", "index.html"} < set(from_db)
+    assert "unseen-entry" in from_db["leaderboard.md"].decode() and any(n.endswith(".png") for n in from_db)
+
+    exported = _board_files(tmp_path / "records")
+    assert set(exported) == set(records.FILES)
+    cli(["export", *common, "--out", str(tmp_path / "again")])
+    assert _board_files(tmp_path / "again") == {**exported, "meta.json": exported["meta.json"].replace(
+        b"/records", b"/again")}
+    runs = [json.loads(line) for line in exported["runs.jsonl"].decode().splitlines()]
+    assert {r["split"] for r in runs} == {"dev", "unseen"}
+    ids = {r["id"] for r in runs}
+    assert superseded not in ids and not ids & set(hidden)
+    assert "broken b" in {r["name"] for r in runs}, "names as the board shows them"
+    text = exported["runs.jsonl"].decode()
+    assert "secret@example.org" not in text and "scorer" not in text and "info" not in text
+    meta = json.loads(exported["meta.json"])
+    assert (meta["suite_version"], meta["splits"], meta["runs"]) == (SUITE.version, ["dev", "unseen"], len(runs))
+
+
+def test_records_are_refused_for_another_suite_or_a_split_they_lack(tmp_path, capsys):
+    from leaderboard.cli import main as cli
+
+    conn = store.connect(tmp_path / "b.sqlite")
+    rid = store.start_run(conn, name="none", kind="reference", algorithm="none", digest="-", split="dev",
+                          suite_version=SUITE.version, versions={}, info={})
+    store.add_episode(conn, rid, "figure_eight_1", 1, 0.0, {"crashes": 0, "fault_delay_vh": 1.0})
+    store.finish_run(conn, rid, "complete")
+    with pytest.raises(ConfigError, match="seeds are private"):
+        records.export(conn, SUITE, ("dev", "test"), tmp_path / "r")
+    with pytest.raises(ConfigError, match="nothing to export"):
+        records.export(conn, SUITE, ("unseen",), tmp_path / "r")
+    records.export(conn, SUITE, ("dev",), tmp_path / "r")
+    assert records.load(tmp_path / "r", SUITE, ("dev",)).execute("SELECT COUNT(*) FROM episodes").fetchone() == (1,)
+    with pytest.raises(ConfigError, match="hold no split 'unseen'"):
+        records.load(tmp_path / "r", SUITE, ("dev", "unseen"))
+    other = type(SUITE)(**{**SUITE.__dict__, "version": "test-2"})
+    with pytest.raises(ConfigError, match="suite vtest-1, the suite is vtest-2"):
+        records.load(tmp_path / "r", other, ("dev",))
+    with pytest.raises(ConfigError, match="missing"):
+        records.load(tmp_path / "nowhere", SUITE, ("dev",))
+    with pytest.raises(SystemExit) as err:
+        cli(["export", "--db", str(tmp_path / "no.sqlite"), "--suite", str(SUITE_FILE), "--out", str(tmp_path / "x")])
+    assert err.value.code == 2 and "no database" in capsys.readouterr().err and not (tmp_path / "no.sqlite").exists()
 
 
 def test_splits_seeds_and_versions(tmp_path, monkeypatch, db):
