@@ -11,6 +11,7 @@ This package never imports torch.
 
 from mixedautonomy_env.config import ConfigError, ScenarioConfig
 from mixedautonomy_env.env import MixedAutonomyEnv, env, parallel_env
+from mixedautonomy_env.faults import FaultKind, fault_kinds, register_fault
 from mixedautonomy_env.observations import register_observation
 from mixedautonomy_env.rewards import register_reward
 from mixedautonomy_env.scenarios import (
@@ -24,14 +25,17 @@ from mixedautonomy_env.single_agent import SingleAgentEnv
 
 __all__ = [
     "ConfigError",
+    "FaultKind",
     "MixedAutonomyEnv",
     "ScenarioConfig",
     "SingleAgentEnv",
     "UnknownScenarioError",
     "env",
+    "fault_kinds",
     "list_scenarios",
     "load_scenario",
     "parallel_env",
+    "register_fault",
     "register_observation",
     "register_reward",
     "registered_id",

@@ -243,9 +243,43 @@ class Reward:
     twin_gap_weight: float = 0.0  # reward per step at a full relative speed gap to the twin (>= 0)
 
 
-FaultKind = Literal["stall", "hard_brake", "aggressive_driver", "signal_failure", "demand_surge", "sensor_noise",
-                    "lane_block"]
-FAULT_KINDS: tuple[str, ...] = typing.get_args(FaultKind)
+class FaultParams(dict):
+    """A fault kind's own parameters (:attr:`FaultSpec.params`): a read-only, hashable dict of name ->
+    value (str, int, float, bool, a tuple of them or a nested FaultParams), built from a TOML table
+    (lists become tuples)."""
+
+    __slots__ = ()
+
+    def _read_only(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError("a fault's params are read-only (build a new FaultSpec with dataclasses.replace)")
+
+    __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = __ior__ = _read_only
+
+    def __hash__(self) -> int:  # type: ignore[override]
+        return hash(tuple(sorted(self.items())))
+
+    def __reduce__(self) -> tuple[Any, ...]:  # pickle and copy through the constructor
+        return FaultParams, (dict(self),)
+
+
+def _fault_params(value: Any) -> FaultParams | None:
+    """``value`` (a table of name -> str/number/bool, lists and tables of them) frozen, else None."""
+
+    def freeze(v: Any) -> Any:
+        if isinstance(v, Mapping):
+            if not all(isinstance(k, str) for k in v):
+                raise TypeError("params names must be strings")
+            return FaultParams({k: freeze(x) for k, x in v.items()})
+        if isinstance(v, (list, tuple)):
+            return tuple(freeze(x) for x in v)
+        if isinstance(v, (str, int, float, bool)):
+            return v
+        raise TypeError(f"unsupported params value {v!r}")
+
+    try:
+        return freeze(value) if isinstance(value, Mapping) else None
+    except TypeError:
+        return None
 
 
 @dataclass(frozen=True)
@@ -263,13 +297,16 @@ class FaultSpec:
     Kind parameters: ``decel`` (hard_brake and stall: the braking to a standstill, m/s^2),
     ``speed_factor`` (aggressive_driver: commanded speed / lane limit), ``multiplier`` (demand_surge,
     at most :data:`MAX_SURGE_MULTIPLIER`),
-    ``sigma`` (sensor_noise, m/s^2, at most :data:`MAX_NOISE_SIGMA`).
-    A target that can match nothing in the scenario is a ConfigError (the legitimate targets per kind are
-    listed in :func:`mixedautonomy_env.faults.target_problem`); a fault whose earliest start is after the
-    episode's last step never happens and gets a :class:`ConfigWarning`.
+    ``sigma`` (sensor_noise, m/s^2, at most :data:`MAX_NOISE_SIGMA`). ``params``: a table of the
+    kind's own parameters (for kinds you register; read-only, hashable: :class:`FaultParams`).
+    ``kind`` must be a registered fault kind (:func:`mixedautonomy_env.faults.fault_kinds`; add one with
+    :func:`mixedautonomy_env.faults.register_fault`, see docs/faults.md), checked when the scenario loads
+    with the kind's own checks: a target that can match nothing in the scenario is a ConfigError (the
+    legitimate targets per kind are listed in :func:`mixedautonomy_env.faults.target_problem`); a fault
+    whose earliest start is after the episode's last step never happens and gets a :class:`ConfigWarning`.
     """
 
-    kind: FaultKind
+    kind: str  # a registered fault kind: "stall", "hard_brake", ... (checked by scenarios.checked_scenario)
     duration: float  # s; `inf` lasts to the end of the episode
     start: float = 0.0  # s
     start_window: tuple[float, ...] = ()  # (earliest, latest) s, overrides `start`
@@ -280,6 +317,12 @@ class FaultSpec:
     speed_factor: float = 1.3
     multiplier: float = 2.0
     sigma: float = 0.01  # m/s^2
+    params: Any = field(default_factory=FaultParams)  # the kind's own parameters: a table, frozen to FaultParams
+
+    def __post_init__(self) -> None:
+        frozen = _fault_params(self.params)  # a table (TOML, dict) frozen; anything else validate_scenario names
+        if frozen is not None:
+            object.__setattr__(self, "params", frozen)
 
 
 @dataclass(frozen=True)
@@ -584,7 +627,6 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
         (cfg.reward.crash_weight >= 0 and cfg.reward.twin_gap_weight >= 0,
          "reward.crash_weight and reward.twin_gap_weight must be >= 0 (they are costs)"),
     ]
-    lights = cfg.network.has_lights
     for i, f in enumerate(cfg.faults):
         where = f"faults[{i}] ({f.kind})"
         checks += [
@@ -593,8 +635,8 @@ def validate_scenario(cfg: ScenarioConfig) -> ScenarioConfig:
             (len(f.start_window) in (0, 2) and (not f.start_window or 0 <= f.start_window[0] <= f.start_window[1]),
              f"{where}: start_window must be [earliest, latest] with 0 <= earliest <= latest"),
             (0 <= f.probability <= 1, f"{where}: probability must be within [0, 1]"),
-            (f.kind != "signal_failure" or lights, f"{where}: this scenario has no traffic lights"),
-            (f.kind != "demand_surge" or not cfg.network.closed, f"{where}: a closed network has no inflow"),
+            (isinstance(f.params, FaultParams), f"{where}: params must be a table of name = value (strings, "
+             f"numbers, booleans, lists or tables of them), got {f.params!r}"),
             (f.decel > 0 and f.speed_factor > 0 and f.multiplier >= 0 and f.sigma >= 0,
              f"{where}: decel, speed_factor must be > 0 and multiplier, sigma >= 0"),
             (f.sigma <= MAX_NOISE_SIGMA, f"{where}: sigma must be <= {MAX_NOISE_SIGMA:g} m/s^2 (the std of the "
