@@ -1,4 +1,4 @@
-"""state(): Flow's centralized layouts, sizes as in the README table, values by hand."""
+"""state(): Flow's centralized layouts, sizes as in the scenario table of docs/environments.md, values by hand."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import mixedautonomy_env as ma
 from mixedautonomy_env.env import state_size
 
 
-def readme_state_sizes() -> dict[str, int]:
-    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+def table_state_sizes() -> dict[str, int]:
+    text = (Path(__file__).resolve().parent.parent / "docs" / "environments.md").read_text()
     sizes = {}
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
@@ -22,22 +22,22 @@ def readme_state_sizes() -> dict[str, int]:
     return sizes
 
 
-def test_readme_table_lists_every_scenario():
-    assert sorted(readme_state_sizes()) == sorted(ma.list_scenarios())
+def test_the_scenario_table_lists_every_scenario():
+    assert sorted(table_state_sizes()) == sorted(ma.list_scenarios())
 
 
 @pytest.mark.parametrize("sid", ma.list_scenarios())
-def test_state_size_matches_readme(sid, make_env):
+def test_state_size_matches_the_scenario_table(sid, make_env):
     env = make_env(sid, horizon=3)
     env.reset(seed=0)
     env.step({})
     state = env.state()
-    assert state.shape == env.state_space.shape == (readme_state_sizes()[sid],) == (state_size(env.config),)
+    assert state.shape == env.state_space.shape == (table_state_sizes()[sid],) == (state_size(env.config),)
     assert state.dtype == np.float32 and env.state_space.contains(state)
 
 
 def test_flow_sizes_for_table_1():
-    sizes = readme_state_sizes()
+    sizes = table_state_sizes()
     assert [sizes[s] for s in ("bottleneck_0", "bottleneck_2", "grid_0", "grid_1")] == [141, 281, 339, 915]
     assert [sizes[s] for s in ("merge_0", "merge_1", "merge_2")] == [25, 65, 85]
     assert sizes["figure_eight_1"] == 28
