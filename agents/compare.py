@@ -15,31 +15,28 @@ per (scenario, seed) ``1 - fault_delay_vh(new) / fault_delay_vh(ref)``, counted 
 no-recovery run. Usage::
 
     python -m agents.compare NEW.jsonl REF.jsonl [--scenario ID ...]
+
+Either file may be gzipped (``X.jsonl.gz``, as the committed records are; ``X.jsonl`` is read as
+``X.jsonl.gz`` where only that exists).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from agents.records import read_records
 from leaderboard.stats import MIN_COST, Episodes, mean_metric, paired_t, summarise
 from mixedautonomy_env.metrics import METRICS
 
 
 def load_records(path: str | Path) -> list[dict]:
-    """Per-episode records from a JSON-lines file (blank lines skipped)."""
-    records = []
-    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}:{n}: not a JSON record ({exc})") from exc
-    return records
+    """Per-episode records from a JSON-lines file, plain or gzipped (``X.jsonl``, else ``X.jsonl.gz``:
+    :func:`agents.records.read_records`; blank lines skipped)."""
+    return read_records(path)
 
 
 def pair_records(new: list[dict], ref: list[dict]) -> list[tuple[dict, dict]]:
@@ -146,8 +143,8 @@ def format_recovered(r: dict) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Compare per-episode metric records of two systems.")
-    parser.add_argument("new", help="JSON-lines records of the system under test")
-    parser.add_argument("ref", help="JSON-lines records of the reference system")
+    parser.add_argument("new", help="JSON-lines records of the system under test (.jsonl or .jsonl.gz)")
+    parser.add_argument("ref", help="JSON-lines records of the reference system (.jsonl or .jsonl.gz)")
     parser.add_argument("--scenario", nargs="+", help="only these scenarios (default: all)")
     args = parser.parse_args(argv)
     new, ref = load_records(args.new), load_records(args.ref)

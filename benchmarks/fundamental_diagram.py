@@ -11,7 +11,8 @@ so each episode yields both curves on paired seeds. Outflow is over the whole ep
 excluded), as ``outflow_vph`` everywhere in the suite, so its start-up (the network filling, about
 30 s of the bottleneck's 500 s) keeps it a few per cent below a steady-state count.
 
-Rows go to ``<out>/records.jsonl`` as they finish (a rerun skips the ones already there); the
+Rows go to ``<out>/records.jsonl`` as they finish (a rerun skips the ones already there, read from
+``records.jsonl`` or the committed ``records.jsonl.gz``: ``agents.records``); the
 script then writes ``<out>/table.md`` (means and standard deviations per point, the fault-free peak
 and each variant's drop at its own inflow) and ``<out>/fundamental_diagram.png``. Seeds are
 2000 + i: never the evaluation seeds.
@@ -27,6 +28,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from agents.records import open_append, read_records
 
 SCENARIOS = ("bottleneck_0", "bottleneck_1", "bottleneck_2", "bottleneck_unseen", "merge_0", "merge_1", "merge_2",
              "merge_unseen")
@@ -65,7 +68,8 @@ def points(scenarios: list[str], inflows: list[float] | None, seeds: int) -> lis
 
 
 def load(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    """The rows of ``records.jsonl``, else of the committed ``records.jsonl.gz`` ([] if neither)."""
+    return read_records(path, missing_ok=True)
 
 
 def summarise(rows: list[dict]) -> dict[str, list[dict]]:
@@ -141,10 +145,11 @@ def main(argv: list[str] | None = None) -> None:
     done = {(r["scenario"], r["inflow"], r["seed"]) for r in load(records)}
     inflows = [float(x) for x in args.inflows.split(",")] if args.inflows else None
     todo = [p for p in points(args.scenario, inflows, args.seeds) if p not in done]
-    with ProcessPoolExecutor(args.workers) as pool, records.open("a") as f:
-        for row in pool.map(run_point, *zip(*todo)) if todo else ():
-            f.write(json.dumps(row) + "\n")
-            f.flush()
+    if todo:  # new rows go to a plain records.jsonl (holding the .gz's rows first), never to the .gz
+        with ProcessPoolExecutor(args.workers) as pool, open_append(records) as f:
+            for row in pool.map(run_point, *zip(*todo)):
+                f.write(json.dumps(row) + "\n")
+                f.flush()
     rows = [r for r in load(records) if r["scenario"] in args.scenario]
     summary = summarise(rows)
     command = "python benchmarks/fundamental_diagram.py " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -1,12 +1,14 @@
 """Headroom v5: do the faults cost, and does an expert win the cost back? none vs expert vs random.
 
     python benchmarks/headroom.py [--scenario ID ...] [--seeds 1000-1049] [--workers 2]
-                                  [--out benchmarks/results/headroom_v5.jsonl] [--table FILE.md]
+                                  [--out benchmarks/results/headroom_v5.jsonl] [--table FILE.md] [--table-only]
 
 Every (scenario, controller, seed) episode runs the evaluation protocol (``mixedautonomy_env.protocol``:
 default faults + sensor noise, act-only-on-faults gate; "none" with the gate shut). Episodes are
 appended to ``--out`` as JSON lines as they finish and skipped when already there, so a killed run
-resumes where it stopped. The table gives, per scenario:
+resumes where it stopped. The committed records are gzipped (``--out`` + ``.gz``, read where ``--out``
+is absent; new episodes go to a plain ``--out`` that starts with them: ``agents.records``);
+``--table-only`` gives the table of what is there and runs nothing. The table gives, per scenario:
 
 * the fault cost under none: 1 - none / twin of the family's headline metric (mean speed; outflow on
   the bottleneck), paired per seed against the episode's own fault-free twin, with a 95% t-interval,
@@ -29,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 from scipy import stats
+
+from agents.records import open_append, read_records
 
 DEFAULT_SCENARIOS = ("figure_eight_1", "figure_eight_unseen", "merge_1", "merge_unseen", "grid_0", "grid_unseen",
                      "bottleneck_1", "bottleneck_unseen")
@@ -156,25 +160,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--block", type=int, default=10, help="seeds per task")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/headroom_v5.jsonl"))
     parser.add_argument("--table", type=Path, help="also write the Markdown table here")
+    parser.add_argument("--table-only", action="store_true",
+                        help="only give the table of what --out holds now: run no episodes")
     args = parser.parse_args(argv)
     seeds = parse_seeds(args.seeds)
-    rows = [json.loads(line) for line in args.out.read_text().splitlines()] if args.out.exists() else []
+    rows = read_records(args.out, missing_ok=True)  # --out, else the committed --out.gz
     done = {(r["scenario"], r["controller"], r["seed"]) for r in rows}
     tasks = []
     for sid in args.scenario:
-        for c in args.controller:
+        for c in () if args.table_only else args.controller:
             todo = [s for s in seeds if (sid, c, s) not in done]
             tasks += [(sid, c, todo[i:i + args.block]) for i in range(0, len(todo), args.block)]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with ProcessPoolExecutor(args.workers) as pool, args.out.open("a") as f:
-        futures = [pool.submit(run_block, *t) for t in tasks]
-        for i, fut in enumerate(futures):
-            for r in fut.result():
-                f.write(json.dumps(r) + "\n")
-                rows.append(r)
-            f.flush()
-            print(f"[{i + 1}/{len(futures)}] {tasks[i][0]} {tasks[i][1]} seeds {tasks[i][2][0]}..{tasks[i][2][-1]}",
-                  file=sys.stderr, flush=True)
+    if tasks:  # new episodes go to a plain --out (holding the .gz's rows first), never to the .gz
+        with ProcessPoolExecutor(args.workers) as pool, open_append(args.out) as f:
+            futures = [pool.submit(run_block, *t) for t in tasks]
+            for i, fut in enumerate(futures):
+                for r in fut.result():
+                    f.write(json.dumps(r) + "\n")
+                    rows.append(r)
+                f.flush()
+                print(f"[{i + 1}/{len(futures)}] {tasks[i][0]} {tasks[i][1]} seeds {tasks[i][2][0]}..{tasks[i][2][-1]}",
+                      file=sys.stderr, flush=True)
     wanted = [r for r in rows if r["scenario"] in args.scenario and r["seed"] in set(seeds)]
     text = table(wanted)
     print(text)

@@ -11,7 +11,8 @@ the references and the output folder. The study
 2. evaluates every trained checkpoint on its variant and its family's unseen variants, and the
    references (``none``, ``expert``) on every variant, with ``pz-eval`` on the plan's evaluation
    seeds: one JSON-lines file per (system, variant) under ``OUT/eval/<variant>/<system>.jsonl``,
-   written atomically and skipped when complete;
+   written atomically and skipped when complete (a committed study's files are gzipped,
+   ``<system>.jsonl.gz``: every reader takes either, ``agents.records``);
 3. writes the analogues of the paper's Tables 1 and 4-12 (``OUT/tables/*.md`` and ``.csv``), plots
    (``OUT/plots/``: per-family bars with 95% intervals, learning curves from each run's ``log.csv``)
    and the claims table (``OUT/claims.md`` and ``.csv``): each headline claim of the paper (TS2RLA vs

@@ -20,6 +20,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
+from agents.records import candidates, read_records, remove_records
 from agents.study.files import atomic_write
 from agents.study.plan import DEFAULT_TRAIN_EVAL_EPISODES, Plan, PlanError, check_train_config, toml_dumps
 from agents.study.report import write_report
@@ -114,18 +115,18 @@ class Study:
         return (run.variant, *self.plan.family_variants(self.plan.families[run.variant], "unseen"))
 
     def eval_file(self, system: str, variant: str) -> Path:
+        """Where the study writes a (system, variant)'s records; committed ones are this path + ``.gz``
+        (``agents.records``: the readers and :meth:`eval_done` take either, the plain file first)."""
         return self.eval_dir / variant / f"{system}.jsonl"
 
     def eval_done(self, system: str, variant: str, checkpoint: Path | None = None) -> bool:
         """Complete: every planned seed once, this variant only, and (with ``checkpoint``) the checkpoint
-        exists. A retrained run deletes its evaluation files first (:meth:`train_task`), so a file never
-        scores an older checkpoint; file times are not compared, as a fresh clone sets them all anew."""
-        path = self.eval_file(system, variant)
-        if not path.is_file():
-            return False
+        exists; the records plain or gzipped. A retrained run deletes its evaluation files in both forms
+        first (:meth:`train_task`), so a file never scores an older checkpoint; file times are not
+        compared, as a fresh clone sets them all anew."""
         try:
-            records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-        except (OSError, json.JSONDecodeError):
+            records = read_records(self.eval_file(system, variant))
+        except (OSError, ValueError, EOFError):  # missing, unreadable, not JSON, a truncated .gz
             return False
         if sorted(r.get("seed") for r in records) != sorted(self.plan.eval_seeds):
             return False
@@ -154,8 +155,8 @@ class Study:
         def prepare() -> None:  # a run killed half-way continues from its last checkpoint (--resume), unscored
             if self.run_dir(run).exists() and not (self.run_dir(run) / "checkpoints" / "last.pt").is_file():
                 shutil.rmtree(self.run_dir(run))
-            for variant in self.eval_targets(run):
-                self.eval_file(run.system, variant).unlink(missing_ok=True)
+            for variant in self.eval_targets(run):  # the old checkpoint's scores, plain or gzipped
+                remove_records(self.eval_file(run.system, variant))
 
         def finish() -> None:
             if not self.checkpoint(run).is_file():
@@ -186,15 +187,14 @@ class Study:
                 t.unlink(missing_ok=True)
 
         def finish() -> None:
-            from agents.compare import load_records
-
-            records = [r for t in tmp_files for r in load_records(t)]
+            records = [r for t in tmp_files for r in read_records(t)]
             for v in variants:
                 rows = [r for r in records if r.get("scenario") == v]
                 if sorted(r["seed"] for r in rows) != sorted(p.eval_seeds):
                     raise RuntimeError(f"pz-eval gave {len(rows)} records for {v}, expected {len(p.eval_seeds)}")
                 atomic_write(self.eval_file(system, v), "".join(json.dumps({**r, "system": system}) + "\n"
                                                                for r in rows))
+                candidates(self.eval_file(system, v))[1].unlink(missing_ok=True)  # no stale .gz beside it
             for t in tmp_files:
                 t.unlink(missing_ok=True)
 

@@ -18,11 +18,10 @@ from leaderboard.stats import paired_t
 def load_results(plan: Plan, out: Path) -> dict[tuple[str, str], dict[int, dict[str, float]]]:
     """(system, variant) -> evaluation seed -> metric -> value, systems being the plan's algos (the mean
     over their checkpoints that apply to the variant) and references."""
-    from agents.compare import load_records
+    from agents.records import read_records
 
-    def read(system: str, variant: str) -> list[dict]:
-        path = out / "eval" / variant / f"{system}.jsonl"
-        return load_records(path) if path.is_file() else []
+    def read(system: str, variant: str) -> list[dict]:  # X.jsonl, else the committed X.jsonl.gz
+        return read_records(out / "eval" / variant / f"{system}.jsonl", missing_ok=True)
 
     results: dict[tuple[str, str], dict[int, dict[str, float]]] = {}
     for variant in plan.variants:
