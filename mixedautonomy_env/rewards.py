@@ -25,10 +25,14 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mixedautonomy_env.config import Reward
+
+if TYPE_CHECKING:
+    from mixedautonomy_env.kernel import Snapshot
 
 EPS = float(np.finfo(np.float32).eps)
 
@@ -106,7 +110,7 @@ class RewardInputs:
     entry_lanes: int
     cav_speeds: np.ndarray
     cav_gaps: np.ndarray
-    snapshot: object | None = None
+    snapshot: Snapshot | None = None
 
 
 RewardKind = Callable[[RewardInputs], dict[str, float]]
@@ -174,7 +178,7 @@ def _merge(x: RewardInputs) -> dict[str, float]:
 
 def team_reward(cfg: Reward, speeds: np.ndarray, crashed: bool, outflow_vph: float, entry_lanes: int,
                 cav_speeds: np.ndarray, cav_gaps: np.ndarray, crashes: int | None = None,
-                twin_gap: float = 0.0, snapshot: object | None = None) -> tuple[float, dict[str, float]]:
+                twin_gap: float = 0.0, snapshot: Snapshot | None = None) -> tuple[float, dict[str, float]]:
     """The reward of one env step and its named terms; the reward is the sum of the terms.
 
     First the terms of the reward kind ``cfg.kind`` (:func:`register_reward`); the built-ins, the
