@@ -186,7 +186,5 @@ def test_bad_agent_names_the_valid_agents(make_single):
 @pytest.mark.parametrize("index", range(len(re.findall(r"```python\n", DOC))))
 def test_doc_examples_run(index, capsys):
     block = re.findall(r"```python\n(.*?)```", DOC, flags=re.S)[index]
-    if "stable_baselines3" in block:
-        pytest.importorskip("stable_baselines3")
     exec(compile(block, f"docs/single_agent.md python block {index}", "exec"), {})
-    assert "cav_0: return" in capsys.readouterr().out or "stable_baselines3" in block
+    assert "cav_0: return" in capsys.readouterr().out
