@@ -18,11 +18,14 @@ import torch
 
 import mixedautonomy_env as ma
 from agents.evaluate import CheckpointPolicy, episode_policy, load_policy_source
+from mixedautonomy_env.observations import CAV_FEATURES
 from mixedautonomy_env.protocol import PAPER_NOISE, evaluation_overrides, run_episode
+
+PRESENT = CAV_FEATURES.index("present")
 
 
 def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
-    """Every CAV residual (m/s^2) ``policy`` ("expert", a checkpoint or a .pt2) commands in open windows
+    """Every present CAV's residual (m/s^2) ``policy`` ("expert", a checkpoint or a .pt2) commands in open windows
     (one per decision: a policy trained with ``hold`` acts once per ``hold`` steps)."""
     env = ma.parallel_env(scenario, **evaluation_overrides(scenario, PAPER_NOISE, "on_faults"))
     expert = policy == "expert"
@@ -32,8 +35,8 @@ def residuals(policy: str, scenario: str, seeds: range) -> np.ndarray:
 
     def recording(obs: dict) -> dict:  # the protocol asks only while a window is open
         actions = act(obs)
-        values.extend(float(x) for k, v in actions.items() if k.startswith("cav")
-                      for x in np.asarray(v, dtype=float).ravel())
+        values.extend(float(x) for k, v in actions.items() if k.startswith("cav") and obs[k][PRESENT] > 0
+                      for x in np.asarray(v, dtype=float).ravel())  # present CAVs only (empty slots send 0)
         return actions
 
     try:
