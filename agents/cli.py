@@ -52,7 +52,8 @@ def parse_eval_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
     parser.add_argument("--out", type=Path, default=Path("eval.jsonl"))
     parser.add_argument("--noise", type=float, default=0.01, help="sensor noise sigma in m/s^2 (paper: 0.01)")
-    parser.add_argument("--render", type=Path, help="write the first episode as an animated GIF")
+    parser.add_argument("--render", type=Path, help="write the first episode with a recovery window (else the first "
+                        "with a fault, else the first) as an animated GIF, and an MP4 beside it with imageio-ffmpeg")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--workers", type=int, default=1, help="local processes running episodes in parallel")
     parser.add_argument("--ray", metavar="ADDRESS", help="run the episodes as Ray tasks: 'auto' (a running "

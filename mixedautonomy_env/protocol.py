@@ -27,10 +27,14 @@ class ActionRejectedError(ValueError):
     message is the env's."""
 
 
-def evaluation_overrides(scenario: str, noise: float = PAPER_NOISE, actions: str = "on_faults") -> dict[str, Any]:
-    """Env overrides of an evaluation episode: default faults (+ sensor noise if ``noise`` > 0, m/s^2)
-    and the gate ``actions`` ("on_faults" for a controller, "never" for the no-recovery reference)."""
-    faults = config_to_dict(ma.load_scenario(scenario))["faults"]
+def evaluation_overrides(scenario: str | ma.ScenarioConfig, noise: float = PAPER_NOISE,
+                         actions: str = "on_faults") -> dict[str, Any]:
+    """Env overrides of an evaluation episode of a scenario id (or config, e.g. ``env.config`` of
+    :func:`~mixedautonomy_env.from_sumo`): its default faults (+ sensor noise if ``noise`` > 0,
+    m/s^2) and the gate ``actions`` ("on_faults" for a controller, "never" for the no-recovery
+    reference)."""
+    cfg = scenario if isinstance(scenario, ma.ScenarioConfig) else ma.load_scenario(scenario)
+    faults = config_to_dict(cfg)["faults"]
     if noise > 0:
         faults.append({"kind": "sensor_noise", "duration": math.inf, "sigma": noise})
     return {"faults": faults, "control": {"actions": actions}}
@@ -57,6 +61,6 @@ def run_episode(env: ma.MixedAutonomyEnv, policy: Policy | Callable[[dict, dict]
                 raise
             raise ActionRejectedError(str(exc)) from exc
         if frames is not None and step % every == 0:
-            frames.append(env.render())  # a red border marks open fault windows
+            frames.append(env.render())  # the header labels the window, rings mark the faults (render.py)
         step += 1
     return dict(env.last_episode)
