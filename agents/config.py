@@ -117,6 +117,7 @@ class Horizons:
     merge: float = 30.0
     bottleneck: float = 30.0
     grid: float = 40.0
+    sumo: float = 40.0  # your own network (docs/from_sumo.md): as the grid, its lights' time scale
 
 
 @dataclass(frozen=True)

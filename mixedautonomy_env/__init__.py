@@ -5,6 +5,7 @@ Importing the package registers every scenario with PettingZoo as ``mixedautonom
     import pettingzoo, mixedautonomy_env
     env = pettingzoo.make("parallel", "mixedautonomy/grid_1-v0")
     env = mixedautonomy_env.parallel_env("merge_0", horizon=200)
+    env = mixedautonomy_env.from_sumo(net_file="my.net.xml", route_file="my.rou.xml", cav_share=0.1)
 
 This package never imports torch.
 """
@@ -22,6 +23,7 @@ from mixedautonomy_env.scenarios import (
     scenario_ids,
 )
 from mixedautonomy_env.single_agent import SingleAgentEnv
+from mixedautonomy_env.user_network import from_sumo, sumo_scenario
 
 __all__ = [
     "ConfigError",
@@ -32,6 +34,7 @@ __all__ = [
     "UnknownScenarioError",
     "env",
     "fault_kinds",
+    "from_sumo",
     "list_scenarios",
     "load_scenario",
     "parallel_env",
@@ -40,6 +43,7 @@ __all__ = [
     "register_reward",
     "registered_id",
     "scenario_ids",
+    "sumo_scenario",
 ]
 __version__ = "0.1.0"
 

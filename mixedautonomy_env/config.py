@@ -12,7 +12,9 @@ Units everywhere: metres (m), seconds (s), metres per second (m/s), m/s^2, vehic
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import os
 import re
 import types
 import typing
@@ -21,7 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, Union
 
-Family = Literal["bottleneck", "figure_eight", "grid", "merge"]
+Family = Literal["bottleneck", "figure_eight", "grid", "merge", "sumo"]
 FAMILIES: tuple[str, ...] = typing.get_args(Family)
 
 
@@ -147,12 +149,51 @@ class BottleneckNetwork:
         return self.meter_gap > 0
 
 
-Network = FigureEightNetwork | MergeNetwork | GridNetwork | BottleneckNetwork
+@dataclass(frozen=True)
+class SumoNetwork:
+    """Your own SUMO network (``mixedautonomy_env.from_sumo``; ``families.sumo_files``): a ``.net.xml``
+    and the route file (vehicles, trips, flows) that drives on it, as they are. Paths are absolute once
+    the scenario is loaded (a scenario TOML may give them relative to its own folder)."""
+
+    net_file: str = ""  # path of the .net.xml (netconvert / netgenerate / netedit output)
+    route_file: str = ""  # path of the route file (.rou.xml: routes, vehicles, trips, flows)
+
+    closed = False
+
+    @property
+    def has_lights(self) -> bool:
+        """Whether the net file defines a traffic light (a ``<tlLogic``), read once per file version."""
+        return _mentions(self.net_file, "<tlLogic")
+
+
+def _mentions(path: str, text: str) -> bool:
+    """Whether the file ``path`` contains ``text`` (False for a missing file), cached per file version."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return _mentions_cached(path, st.st_mtime_ns, st.st_size, text)
+
+
+@functools.lru_cache(maxsize=64)
+def _mentions_cached(path: str, mtime_ns: int, size: int, text: str) -> bool:
+    needle = text.encode()
+    with open(path, "rb") as f:
+        tail = b""
+        while chunk := f.read(1 << 20):
+            if needle in tail + chunk:
+                return True
+            tail = chunk[-len(needle):]
+    return False
+
+
+Network = FigureEightNetwork | MergeNetwork | GridNetwork | BottleneckNetwork | SumoNetwork
 NETWORK_TYPES: dict[str, type] = {
     "figure_eight": FigureEightNetwork,
     "merge": MergeNetwork,
     "grid": GridNetwork,
     "bottleneck": BottleneckNetwork,
+    "sumo": SumoNetwork,
 }
 
 
@@ -330,7 +371,10 @@ class Detectors:
     """Fault detection thresholds (run every env step).
 
     slow_vehicle: a vehicle below ``slow_speed`` for ``slow_time`` s; one waiting at a red or yellow
-    light counts only after ``red_wait_limit`` s (longer than any normal red). throughput_drop:
+    light counts only after ``red_wait_limit`` s (longer than any normal red). Waiting at a light
+    (``light_wait``): "lane" - every signal of the vehicle's lane is red or yellow (the families of
+    the paper: one movement per lane); "queue" - its own next signal, on its lane, is red or yellow,
+    or it queues behind such a vehicle (lanes that serve several movements: user networks). throughput_drop:
     outflow over the last ``throughput_window`` s below ``throughput_fraction`` of
     ``reference_outflow`` (veh/h, measured fault-free); checked only after ``throughput_after`` s
     and only when a reference is set. stuck_light: a traffic light that runs its programme (not held
@@ -344,6 +388,7 @@ class Detectors:
     slow_speed: float = 0.5  # m/s
     slow_time: float = 10.0  # s
     red_wait_limit: float = 90.0  # s
+    light_wait: Literal["lane", "queue"] = "lane"  # what waiting at a light means (see above)
     throughput_window: float = 60.0  # s
     throughput_fraction: float = 0.5
     reference_outflow: float = 0.0  # veh/h; 0 switches the throughput detector off
@@ -680,6 +725,9 @@ def _entry_lanes(net: Network) -> tuple[int, int]:
 
 def _geometry_checks(net: Network) -> list[tuple[bool, str]]:
     """Lengths and speed limits > 0, lane and light counts >= 1 (each message names its key)."""
+    if isinstance(net, SumoNetwork):  # its files are checked when the scenario is composed (families.sumo_files)
+        return [(bool(net.net_file), "network.net_file must name your .net.xml"),
+                (bool(net.route_file), "network.route_file must name your route file (.rou.xml)")]
     lengths = {
         FigureEightNetwork: ("radius",),
         MergeNetwork: ("inflow_edge_length", "pre_merge_length", "post_merge_length", "merge_length"),

@@ -1,9 +1,11 @@
 """Demand: vehicle types, routes, initial vehicles and inflows as a SUMO route file.
 
 Humans are SUMO IDM vehicles with Flow's parameters; CAVs are their own vehicle type, driven by SUMO's
-IDM until an agent commands them. Vehicle ids start with their type: ``human...`` or ``cav...``.
+IDM until an agent commands them. Vehicle ids start with their type: ``human...`` or ``cav...``
+(a user network's vehicles keep their route file's ids).
 Closed networks (figure eight) place all vehicles at reset and loop them for the whole episode (route
-``repeat``); open networks insert by flows (``vehsPerHour``). The file is cached under a hash of
+``repeat``); open networks insert by flows (``vehsPerHour``); a user network's route file adds its own
+vehicles, trips and flows (:func:`family_rows`). The file is cached under a hash of
 everything that goes into it, and rewritten whenever its content no longer matches that hash.
 """
 
@@ -19,7 +21,7 @@ from xml.sax.saxutils import quoteattr
 
 from mixedautonomy_env import families
 from mixedautonomy_env.config import ScenarioConfig, VehicleType
-from mixedautonomy_env.networks import BuiltNetwork, cache_key, cache_root
+from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec, cache_key, cache_root
 
 logger = logging.getLogger(__name__)
 
@@ -111,6 +113,13 @@ def initial_vehicles(cfg: ScenarioConfig, net: BuiltNetwork) -> tuple[InitialVeh
     return tuple(out)
 
 
+def family_rows(cfg: ScenarioConfig, spec: NetworkSpec) -> tuple[str, ...]:
+    """The route-file rows the family's own demand adds (its ``demand_rows`` hook: a user network's
+    routes, vehicles, trips and flows), () for the families whose demand is all config."""
+    rows = getattr(families.get(spec.family), "demand_rows", None)
+    return tuple(rows(cfg, spec)) if rows is not None else ()
+
+
 def _attrs(**kw: object) -> str:
     return " ".join(f"{k}={quoteattr(str(v))}" for k, v in kw.items() if v is not None)
 
@@ -142,6 +151,7 @@ def _route_xml(cfg: ScenarioConfig, net: BuiltNetwork, types: dict[str, VehicleT
         main = spec.routes.get(spec.entries.get("main", ""), ())
         for i, e in enumerate(main):  # suffixes of the main route, for vehicles placed at reset
             lines.append(f'  <route {_attrs(id=f"from_{e}", edges=" ".join(main[i:]))}/>')
+    lines += [f"  {row}" for row in family_rows(cfg, spec)]
     for v in initial:
         lines.append("  <vehicle " + _attrs(id=v.id, type=v.type, route=v.route, depart="0",
                                              departPos=v.pos, departSpeed="0", departLane="free") + "/>")

@@ -3,7 +3,9 @@
 * ``crash``: SUMO's collisions (junction collisions included), one event per vehicle pair.
 * ``slow_vehicle``: a vehicle below ``slow_speed`` for ``slow_time`` s, or for ``red_wait_limit`` s
   if it waits at a red or yellow light (its lane is an approach whose signals are all red or
-  yellow). Active while such a vehicle exists; an event when a vehicle first qualifies.
+  yellow; with ``light_wait = "queue"`` its own next signal is, or it queues behind a vehicle whose
+  is: :meth:`~mixedautonomy_env.kernel.Kernel._queue_held`). Active while such a vehicle exists; an
+  event when a vehicle first qualifies.
 * ``throughput_drop``: outflow over the last ``throughput_window`` s below ``throughput_fraction``
   x the fault-free ``reference_outflow`` (veh/h). Active while below; an event at each onset.
 * ``stuck_light``: a traffic light shows the same signal string for more than ``light_stuck_time``
@@ -139,10 +141,14 @@ class FaultDetectors:
         active = False
         previous, start, states = self._slow_since.get, t - self._dt, snap.light_state
         red_limit, slow_limit = cfg.red_wait_limit - 1e-9, cfg.slow_time - 1e-9
-        for vid, lane in zip(snap.slow_ids, snap.slow_lanes):
-            held = held_lanes.get(lane)
-            if held is None:
-                held = held_lanes[lane] = self._held_by_light(lane, states)
+        own = snap.slow_held  # detectors.light_wait = "queue": the kernel's per-vehicle answer
+        for k, (vid, lane) in enumerate(zip(snap.slow_ids, snap.slow_lanes)):
+            if own:
+                held = own[k]
+            else:
+                held = held_lanes.get(lane)
+                if held is None:
+                    held = held_lanes[lane] = self._held_by_light(lane, states)
             spell = previous(vid)
             since = start if spell is None or spell[0] != held else spell[1]
             spells[vid] = (held, since)

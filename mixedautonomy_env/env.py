@@ -58,7 +58,7 @@ from mixedautonomy_env.networks import BuiltNetwork
 from mixedautonomy_env.recovery import RecoveryTracker, Twin
 from mixedautonomy_env.rewards import OutflowWindow, relative_gap, team_reward
 from mixedautonomy_env.scenarios import checked_scenario, load_scenario
-from mixedautonomy_env.simulation import Simulation, open_simulation
+from mixedautonomy_env.simulation import Simulation, open_simulation, sumo_command
 from mixedautonomy_env.slots import SlotTable
 
 if TYPE_CHECKING:
@@ -133,7 +133,8 @@ class MixedAutonomyEnv(ParallelEnv):
         self._use_twin = cfg.recovery.reference == "twin" or cfg.reward.twin_gap_weight > 0
         self._twin_config = dataclasses.replace(cfg, faults=())  # the twin's part of the cache key
         self._twins: dict[tuple[ScenarioConfig, int], Twin] = {}  # (config without faults, SUMO seed) -> twin
-        self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class), closed=not spec.entries)
+        self._metrics = EpisodeMetrics(cfg.step_length, fuel_density(cfg.human.emission_class),
+                                       closed=cfg.network.closed)
         self._detectors: FaultDetectors | None = None
         self._lights_held = False  # lights held by the agents (light_action "switch"), else on their programme
         self._mean_speed = 0.0
@@ -168,7 +169,7 @@ class MixedAutonomyEnv(ParallelEnv):
         self._info = self._sim.start(self.sumo_args(sumo_seed), self._demand.modes, self._approaches(),
                                      cfg.sim_step, (self._episode_start, self._episode_end),
                                      cfg.detectors.slow_speed, noise_seed, self._car_following, cfg.sumo.emissions,
-                                     self._accel_noise)
+                                     self._accel_noise, cfg.detectors.light_wait == "queue")
         if self._lights is None:
             self._setup_static(self._info)
         for part in (self._slots, self._outflow, self._outflow_state, self._detectors, self._recovery,
@@ -416,15 +417,7 @@ class MixedAutonomyEnv(ParallelEnv):
     def sumo_args(self, seed: int) -> list[str]:
         """The SUMO command line (without the binary and the edge-data request) of an episode with
         SUMO seed ``seed``: network, routes, step length, seed and the scenario's ``[sumo]`` options."""
-        s = self.config.sumo
-        return [
-            "-n", str(self._network.net_file), "-r", str(self._demand.route_file),
-            "--step-length", f"{self.config.sim_step:g}", "--seed", str(seed),
-            "--no-step-log", "true", "--no-warnings", "true",
-            "--time-to-teleport", f"{s.time_to_teleport:g}",
-            "--collision.action", s.collision_action, "--collision.stoptime", f"{s.collision_stoptime:g}",
-            "--collision.check-junctions", "true",
-        ]
+        return sumo_command(self.config, self._network.net_file, self._demand.route_file, seed)
 
     def _recovered_long_enough(self) -> bool:
         """``episode.end = "after_recovery"``: ``margin`` s have passed since the last window closed."""

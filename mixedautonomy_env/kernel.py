@@ -25,6 +25,7 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 LOOKAHEAD = 200.0  # m, how far ahead/behind leaders and followers are searched
+QUEUE_GAP = 15.0  # m between the fronts of two slow vehicles of one queue (a car, its gap and slack)
 
 
 @dataclass(frozen=True)
@@ -279,6 +280,8 @@ class Snapshot:
     slow_ids: tuple[str, ...] = ()  # vehicles below the kernel's slow_speed
     slow_lanes: tuple[str, ...] = ()  # their lanes
     removed: tuple[str, ...] = ()  # vehicles taken out after a crash (not counted as arrived)
+    # per slow vehicle, waiting at a red light by its own signal (the kernel's queue_wait; () otherwise)
+    slow_held: tuple[bool, ...] = ()
 
 
 class Kernel:
@@ -292,7 +295,8 @@ class Kernel:
         self.info: NetworkInfo | None = None
         self._modes: dict[str, tuple[int, int]] = {}
         self._cavs: dict[str, None] = {}  # CAVs in the network, departure order
-        self._approach_edges: tuple[str, ...] = ()
+        self._approach_edges: tuple[str, ...] = ()  # the lights' approach edges that exist, in order
+        self._approach_rows: np.ndarray | None = None  # their rows in the [lights x 4] arrays (None: all 4 each)
         self._crashed: dict[str, float] = {}  # vehicle -> time of its first collision (s), until removed
         self._crash_stand = -1.0  # s a crashed vehicle stands before it is removed; < 0: never removed
         self._car_following: dict[str, CarFollowing] = {}  # vehicle type -> IDM parameters (residuals)
@@ -323,6 +327,7 @@ class Kernel:
         self._without_traci = f("vehicle", "getSpeedWithoutTraCI")
         self._time = f("simulation", "getTime")
         self._slow_speed = 0.0
+        self._queue_wait = False
         self._noise = np.random.default_rng(0)
         self.sumo_seconds = 0.0  # wall time spent inside SUMO's own step, for benchmarks
 
@@ -330,11 +335,13 @@ class Kernel:
     def start(self, args: list[str], modes: dict[str, tuple[int, int]], approaches: dict[str, tuple[str, ...]],
               step_length: float, totals_window: tuple[float, float], slow_speed: float = 0.0,
               noise_seed: int = 0, car_following: dict[str, CarFollowing] | None = None,
-              emissions: bool = True, accel_noise: dict[str, float] | None = None) -> NetworkInfo:
+              emissions: bool = True, accel_noise: dict[str, float] | None = None,
+              queue_wait: bool = False) -> NetworkInfo:
         """Start (first call) or reload SUMO with ``args``; return the static network data.
 
         ``modes`` maps a vehicle type to (speed mode, lane-change mode), set at departure.
-        ``approaches`` maps each traffic light to its 4 incoming edges (for queue and speed readings),
+        ``approaches`` maps each traffic light to its 4 incoming edges (for queue and speed readings; ""
+        where it has no such approach, read as 0),
         in the caller's light order: ``NetworkInfo.lights`` and every per-light array of the snapshot
         follow that order, not SUMO's (which sorts ids as strings: center0, center1, center10, ...).
         ``totals_window`` (begin, end) in s is the span of SUMO's own edge-based emission and traffic
@@ -350,9 +357,12 @@ class Kernel:
         each SUMO step a vehicle of that type gets ``sqrt(dt) * N(0, std)`` m/s^2 on its acceleration
         for that step (Flow's ``BaseController``: ``accel += sqrt(sim_step) * normal(0, accel_noise)``),
         from a generator of its own seeded by ``noise_seed`` (the sensor-noise fault does not shift it).
+        ``queue_wait``: each snapshot also says which slow vehicles wait at a red light by their own
+        signal (:attr:`Snapshot.slow_held`, see :meth:`_queue_held`).
         """
         args = [*args, "-a", self._edge_data_file(*totals_window, emissions)]
         self._slow_speed = slow_speed
+        self._queue_wait = queue_wait
         self._noise = np.random.default_rng(noise_seed)
         self._human_noise = np.random.default_rng([noise_seed, 1])
         self._noise_std = {t: float(x) for t, x in (accel_noise or {}).items() if x > 0}
@@ -363,7 +373,9 @@ class Kernel:
             self._k.start(["sumo", *args])
             self._running = True
         self._modes, self._dt = dict(modes), step_length
-        self._approach_edges = tuple(edge for approach in approaches.values() for edge in approach)  # 4 per light
+        flat = [edge for approach in approaches.values() for edge in approach]  # 4 per light; "" = no such approach
+        self._approach_edges = tuple(edge for edge in flat if edge)
+        self._approach_rows = None if all(flat) else np.flatnonzero([bool(edge) for edge in flat])
         self._cavs = {}
         self._gaps: dict[str, float] = {}  # vehicle -> minGap (m)
         self._crashed = {}
@@ -792,16 +804,43 @@ class Kernel:
         lights = self.info.lights if self.info else ()
         states = tuple(map(self._tl_state, lights))
         edges = self._approach_edges
-        halt = np.array(list(map(self._e_halting, edges)), dtype=float).reshape(len(lights), 4)
-        aspeed = np.array(list(map(self._e_speed, edges)), dtype=float).reshape(len(lights), 4)
+        halt = np.array(list(map(self._e_halting, edges)), dtype=float)
+        aspeed = np.array(list(map(self._e_speed, edges)), dtype=float)
+        if self._approach_rows is not None:  # a light with fewer than 4 approaches: zeros for the missing ones
+            halt, aspeed = _scatter(halt, self._approach_rows, 4 * len(lights)), \
+                _scatter(aspeed, self._approach_rows, 4 * len(lights))
+        halt, aspeed = halt.reshape(len(lights), 4), aspeed.reshape(len(lights), 4)
         slow_ids = tuple(compress(ids, (speed < self._slow_speed).tolist()))
+        slow_lanes = tuple(map(self._lane_id, slow_ids))
         return Snapshot(
             self._time(), ids, speed, cav_ids, np.array(c_speed, dtype=float), tuple(lanes),
             np.array(c_pos, dtype=float), tuple(leaders), np.array(l_speed, dtype=float),
             np.array(l_gap, dtype=float), tuple(followers), np.array(f_speed, dtype=float),
             np.array(f_gap, dtype=float), states, halt, aspeed, departed, arrived, collisions,
-            max(self._expected() - len(ids), 0), slow_ids, tuple(map(self._lane_id, slow_ids)), removed,
+            max(self._expected() - len(ids), 0), slow_ids, slow_lanes, removed,
+            self._queue_held(slow_ids, slow_lanes) if self._queue_wait and slow_ids else (),
         )
+
+    def _queue_held(self, slow_ids: tuple[str, ...], slow_lanes: tuple[str, ...]) -> tuple[bool, ...]:
+        """Per slow vehicle, whether it waits at a red light by its own signal: the next signal on its
+        route lies on its lane (within 1 m past the lane's end) and shows red or yellow, or it queues
+        behind such a vehicle on its lane (each gap between them below :data:`QUEUE_GAP`)."""
+        veh, lanes = self._k.vehicle, self.info.lanes
+        by_lane: dict[str, list[tuple[float, int]]] = {}
+        for i, (vid, lane) in enumerate(zip(slow_ids, slow_lanes)):
+            by_lane.setdefault(lane, []).append((self._lane_pos(vid), i))
+        held = [False] * len(slow_ids)
+        for lane, queue in by_lane.items():
+            info = lanes.get(lane)
+            ahead_pos, ahead_held = math.inf, False
+            for pos, i in sorted(queue, reverse=True):  # the front of the lane first
+                if ahead_held and ahead_pos - pos < QUEUE_GAP:
+                    held[i] = True
+                elif ahead_pos == math.inf and info is not None and not lane.startswith(":"):
+                    nxt = veh.getNextTLS(slow_ids[i])
+                    held[i] = bool(nxt) and nxt[0][2] <= info.length - pos + 1.0 and nxt[0][3] in "rRyYu"
+                ahead_pos, ahead_held = pos, held[i]
+        return tuple(held)
 
     def _min_gap_of(self, vid: str) -> float:
         """A vehicle's minGap (m), read once per vehicle and episode (it never changes)."""
@@ -838,6 +877,13 @@ class Kernel:
     def call(self, domain: str, method: str, *args: Any) -> Any:
         """Run one libsumo function and return its result (used sparingly: one call each)."""
         return getattr(getattr(self._k, domain), method)(*args)
+
+
+def _scatter(values: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """An array of ``n`` zeros with ``values`` at ``rows``."""
+    out = np.zeros(n)
+    out[rows] = values
+    return out
 
 
 def _option(args: list[str], name: str, default: str) -> str:

@@ -21,6 +21,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -149,14 +150,39 @@ def build_from_spec(spec: NetworkSpec, net: Network) -> BuiltNetwork:
     geometry config ``net`` (:func:`mixedautonomy_env.families.build_network` pairs them)."""
     key = cache_key(spec.family, dataclasses.asdict(net), BUILDER_VERSION, sumo_version())
     folder = cache_root() / "networks" / f"{spec.family}-{key}"
-    net_file = folder / "net.net.xml"
+    return BuiltNetwork(spec, cached_entry(folder, lambda tmp: _netconvert(spec, tmp), spec.family), key)
+
+
+def cached_entry(folder: Path, make: Callable[[Path], None], what: str) -> Path:
+    """The ``net.net.xml`` of the intact network cache entry ``folder``; when it is missing or damaged
+    (:func:`cache_problem`), ``make(tmp)`` writes ``net.net.xml`` into a fresh temporary folder, which
+    gets its manifest and is renamed into place (``what`` names the network in messages)."""
     problem = cache_problem(folder)
     if problem:
         if folder.exists():
             logger.warning("network cache entry %s is damaged (%s); rebuilding it", folder, problem)
             _discard(folder)
-        _netconvert(spec, folder)
-    return BuiltNetwork(spec, net_file, key)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
+        try:
+            make(tmp)
+            if not (tmp / "net.net.xml").is_file():
+                raise RuntimeError(f"building the {what} network wrote no net.net.xml")
+            manifest = {"files": {"net.net.xml": _sha256(tmp / "net.net.xml")}, "sumo": sumo_version(),
+                        "builder": BUILDER_VERSION}
+            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+            logger.info("built %s network in %s", what, folder)
+            try:
+                os.rename(tmp, folder)
+            except OSError:  # another process built it first
+                problem = cache_problem(folder)
+                if problem:
+                    raise RuntimeError(f"cannot replace the network cache entry {folder} ({problem}); "
+                                       f"delete it and retry") from None
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    return folder / "net.net.xml"
 
 
 def cache_problem(folder: Path) -> str | None:
@@ -196,40 +222,24 @@ def _discard(folder: Path) -> None:
     shutil.rmtree(trash, ignore_errors=True)
 
 
-def _netconvert(spec: NetworkSpec, folder: Path) -> None:
+def _netconvert(spec: NetworkSpec, tmp: Path) -> None:
+    """Run netconvert on ``spec`` in the folder ``tmp``: it writes ``tmp/net.net.xml``."""
     import sumo
 
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
-    try:
-        (tmp / "net.nod.xml").write_text(_xml("nodes", spec.nodes))
-        (tmp / "net.edg.xml").write_text(_xml("edges", spec.edges))
-        (tmp / "net.con.xml").write_text(_xml("connections", spec.connections))
-        programmes = ()
-        if spec.programmes:
-            (tmp / "net.tll.xml").write_text(_programmes_xml(spec.programmes))
-            programmes = ("--tllogic-files", "net.tll.xml")
-        cmd = [
-            os.path.join(sumo.SUMO_HOME, "bin", "netconvert"),
-            "--node-files", "net.nod.xml", "--edge-files", "net.edg.xml",
-            "--connection-files", "net.con.xml", "--output-file", "net.net.xml",
-            "--no-internal-links", "false", "--no-turnarounds", "true", "--no-warnings", "true",
-            *spec.netconvert_options, *programmes,
-        ]
-        done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
-        if done.returncode != 0 or not (tmp / "net.net.xml").exists():
-            raise RuntimeError(f"netconvert failed for the {spec.family} network:\n{done.stderr.strip()}")
-        manifest = {"files": {"net.net.xml": _sha256(tmp / "net.net.xml")}, "sumo": sumo_version(),
-                    "builder": BUILDER_VERSION}
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
-        logger.info("built %s network in %s", spec.family, folder)
-        try:
-            os.rename(tmp, folder)
-        except OSError:  # another process built it first
-            problem = cache_problem(folder)
-            if problem:
-                raise RuntimeError(f"cannot replace the network cache entry {folder} ({problem}); "
-                                   f"delete it and retry") from None
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "net.nod.xml").write_text(_xml("nodes", spec.nodes))
+    (tmp / "net.edg.xml").write_text(_xml("edges", spec.edges))
+    (tmp / "net.con.xml").write_text(_xml("connections", spec.connections))
+    programmes = ()
+    if spec.programmes:
+        (tmp / "net.tll.xml").write_text(_programmes_xml(spec.programmes))
+        programmes = ("--tllogic-files", "net.tll.xml")
+    cmd = [
+        os.path.join(sumo.SUMO_HOME, "bin", "netconvert"),
+        "--node-files", "net.nod.xml", "--edge-files", "net.edg.xml",
+        "--connection-files", "net.con.xml", "--output-file", "net.net.xml",
+        "--no-internal-links", "false", "--no-turnarounds", "true", "--no-warnings", "true",
+        *spec.netconvert_options, *programmes,
+    ]
+    done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True)
+    if done.returncode != 0 or not (tmp / "net.net.xml").exists():
+        raise RuntimeError(f"netconvert failed for the {spec.family} network:\n{done.stderr.strip()}")

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from mixedautonomy_env.calibration import complete
 from mixedautonomy_env.config import (
     ConfigError,
     ScenarioConfig,
@@ -54,10 +55,28 @@ def config_dir() -> Path:
     raise FileNotFoundError(f"no scenario configs next to {here}; reinstall the package")
 
 
+def scenario_dirs() -> tuple[Path, ...]:
+    """The folders of scenario TOMLs: ``configs/scenarios`` (:func:`config_dir`), then each folder
+    named in ``$MIXEDAUTONOMY_SCENARIOS`` (separated by ``os.pathsep``): your own scenarios, e.g. a
+    ``family = "sumo"`` TOML naming your network's files (docs/from_sumo.md), which every tool that
+    takes a scenario id (``pz-train``, ``pz-eval``) then finds. An id already taken by an earlier
+    folder keeps that folder's file."""
+    extra = [Path(d).expanduser() for d in os.environ.get("MIXEDAUTONOMY_SCENARIOS", "").split(os.pathsep) if d]
+    return (config_dir() / "scenarios", *extra)
+
+
+def _scenario_files() -> dict[str, Path]:
+    files: dict[str, Path] = {}
+    for folder in scenario_dirs():
+        for path in sorted(folder.glob("*.toml")):
+            files.setdefault(path.stem, path)
+    return files
+
+
 def scenario_ids() -> tuple[str, ...]:
-    """All scenario ids, seen variants first, each family in order."""
-    ids = [p.stem for p in (config_dir() / "scenarios").glob("*.toml")]
-    return tuple(sorted(ids, key=lambda s: (s.endswith("_unseen"), s)))
+    """All scenario ids, seen variants first, each family in order (your own, from
+    ``$MIXEDAUTONOMY_SCENARIOS``, sorted among them)."""
+    return tuple(sorted(_scenario_files(), key=lambda s: (s.endswith("_unseen"), s)))
 
 
 def registered_id(scenario_id: str) -> str:
@@ -96,22 +115,34 @@ def load_scenario(scenario: str, overrides: Mapping[str, Any] | None = None) -> 
     sid = short_id(scenario)
     path = config_dir() / "scenarios" / f"{sid}.toml"
     if not path.is_file():
+        path = _scenario_files().get(sid, path)
+    if not path.is_file():
         known = ", ".join(scenario_ids())
         raise UnknownScenarioError(f"unknown scenario {scenario!r}; known scenarios: {known}")
-    variant = _read_toml(path)
+    variant = dict(_read_toml(path), id=sid)
+    return compose_scenario(variant, overrides, base=path.parent, source=str(path))
+
+
+def compose_scenario(variant: Mapping[str, Any], overrides: Mapping[str, Any] | None = None,
+                     base: Path | None = None, source: str = "scenario") -> ScenarioConfig:
+    """The validated config of a scenario table ``variant`` (``id``, ``family`` and what differs from
+    the family's ``configs/families/<family>.toml``) with optional ``overrides`` (as in
+    :func:`load_scenario`). A family that derives values from its network (a user network's
+    horizon, CAV slots, fault schedule and fault-free calibrated detector thresholds) fills in those
+    the variant and overrides leave out (:func:`mixedautonomy_env.calibration.complete`; relative
+    file paths are read from ``base``). ``source`` names the variant in errors."""
     family = variant.get("family")
     family_file = config_dir() / "families" / f"{family}.toml"
-    if not family_file.is_file():
-        raise ConfigError(f"{path}: unknown family {family!r}")
+    if not isinstance(family, str) or not family_file.is_file():
+        raise ConfigError(f"{source}: unknown family {family!r}")
     data = merge_tables(_read_toml(family_file), variant)
-    data["id"] = sid
     if overrides:
         extra = expand_dotted(overrides)
         for fixed in ("id", "family"):
             if fixed in extra:
                 raise ConfigError(f"{fixed!r} cannot be overridden; pick another scenario id instead")
         data = merge_tables(data, extra)
-    return checked_scenario(build_config(ScenarioConfig, data))
+    return checked_scenario(build_config(ScenarioConfig, complete(data, base)))
 
 
 def checked_scenario(cfg: ScenarioConfig) -> ScenarioConfig:

@@ -20,6 +20,7 @@ import sys
 import warnings
 from typing import Any, Protocol
 
+from mixedautonomy_env.config import ScenarioConfig
 from mixedautonomy_env.kernel import Kernel, NetworkInfo, Snapshot, StepRequest
 
 logger = logging.getLogger(__name__)
@@ -43,6 +44,20 @@ class Simulation(Protocol):
     def allowed_speed(self, vid: str) -> float: ...
     def stop_distance(self, vid: str, decel: float) -> float | None: ...
     def close(self) -> None: ...
+
+
+def sumo_command(cfg: ScenarioConfig, net_file: Any, route_file: Any, seed: int) -> list[str]:
+    """The SUMO command line (without the binary and the edge-data request) of an episode of ``cfg``
+    with SUMO seed ``seed``: network, routes, step length, seed and the scenario's ``[sumo]`` options."""
+    s = cfg.sumo
+    return [
+        "-n", str(net_file), "-r", str(route_file),
+        "--step-length", f"{cfg.sim_step:g}", "--seed", str(seed),
+        "--no-step-log", "true", "--no-warnings", "true",
+        "--time-to-teleport", f"{s.time_to_teleport:g}",
+        "--collision.action", s.collision_action, "--collision.stoptime", f"{s.collision_stoptime:g}",
+        "--collision.check-junctions", "true",
+    ]
 
 
 # -- process ownership and the worker route -------------------------------------------------

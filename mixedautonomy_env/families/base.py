@@ -34,7 +34,19 @@ class State(Protocol):
 
 
 class Family(Protocol):
-    """One traffic family: its geometry, initial vehicles and centralized state (Flow's layout)."""
+    """One traffic family: its geometry, initial vehicles and centralized state (Flow's layout).
+
+    Optional hooks (``families.sumo_files`` has them all; the callers look them up with ``getattr``):
+
+    * ``build(net) -> BuiltNetwork``: the cached ``.net.xml`` built some other way than netconvert on
+      :meth:`build_spec` (``families.build_network``);
+    * ``demand_rows(cfg, spec) -> tuple[str, ...]``: route-file rows (routes, vehicles, trips, flows
+      of the vehicle types ``human``, ``human_lc``, ``cav``) the demand adds (``demand.build_demand``;
+      fault targets see their vehicle ids);
+    * ``prepare(data, base) -> dict``, ``calibrate: tuple[str, ...]`` and ``derive(cfg, measured) ->
+      dict``: scenario values derived from the network and measured on fault-free episodes, for the
+      keys the scenario leaves out (:func:`mixedautonomy_env.calibration.complete`).
+    """
 
     name: str
     network: type  # its geometry config dataclass (mixedautonomy_env.config)

@@ -21,7 +21,7 @@ from xml.etree import ElementTree
 import numpy as np
 
 from mixedautonomy_env.config import FaultSpec, ScenarioConfig
-from mixedautonomy_env.demand import _flows, episode_seconds, initial_vehicles
+from mixedautonomy_env.demand import _flows, episode_seconds, family_rows, initial_vehicles
 from mixedautonomy_env.families import build_spec
 from mixedautonomy_env.kernel import Command, Snapshot
 from mixedautonomy_env.networks import BuiltNetwork, NetworkSpec
@@ -127,6 +127,7 @@ class FaultScenario:
         for row in _flows(cfg, net, end):  # the rows of the route file, so ids never drift from demand.py
             el = ElementTree.fromstring(row)
             flows[el.get("id")] = (el.get("type"), math.ceil(float(el.get("vehsPerHour")) * end / 3600.0) + 1)
+        initial.update(_family_vehicles(cfg, spec, end, flows))
         added: dict[str, str] = {}
         for f in cfg.faults:
             if f.kind in _KINDS:
@@ -134,6 +135,38 @@ class FaultScenario:
         types = {*initial.values(), *(vt for vt, _ in flows.values()), *added.values()}
         return {"human": bool(types - {"cav"}), "cav": "cav" in types, "any": bool(types), "initial": initial,
                 "flows": flows, "added": added}
+
+
+def _family_vehicles(cfg: ScenarioConfig, spec: NetworkSpec, end: float, flows: dict[str, tuple[str, int]]
+                     ) -> dict[str, str]:
+    """Id -> type of the vehicles and trips of the family's own demand rows (a user network's route
+    file); its flows go into ``flows`` (id -> (type, most vehicles it can insert by ``end`` s))."""
+    single: dict[str, str] = {}
+    for row in family_rows(cfg, spec):
+        el = ElementTree.fromstring(row)
+        if el.tag in ("vehicle", "trip"):
+            single[el.get("id")] = el.get("type")
+        elif el.tag == "flow":
+            flows[el.get("id")] = (el.get("type"), _flow_count(el, end))
+    return single
+
+
+def _flow_count(el: ElementTree.Element, end: float) -> int:
+    """At most how many vehicles a route file's ``<flow>`` inserts before ``end`` s (an upper bound)."""
+    if el.get("number") is not None:
+        return int(el.get("number"))
+    begin = float(el.get("begin", 0.0))
+    span = max(min(float(el.get("end", end)), end) - begin, 0.0)
+    period = el.get("period", "")
+    if el.get("vehsPerHour") or el.get("perHour"):
+        rate = float(el.get("vehsPerHour") or el.get("perHour")) / 3600.0
+    elif period.startswith("exp("):
+        rate = float(period[4:-1])
+    elif period:
+        rate = 1.0 / float(period)
+    else:
+        rate = float(el.get("probability", 1.0))  # per second at most
+    return math.ceil(rate * span * 2) + 1  # random periods: twice the mean is a loose bound
 
 
 class FaultKind:

@@ -43,6 +43,8 @@ class DemandSurge(FaultKind):
         if scenario.config.network.closed:
             return "a closed network has no inflow"
         entries = scenario.entries
+        if not entries:  # a user network: its demand is its route file, with no entry roles
+            return "this network has no entry with an inflow (demand.inflow) to multiply"
         names = sorted({"all", "any", *entries, *(role for role, _, _ in entries.values())})
         if spec.target not in names:
             return (f"target {spec.target!r} matches no entry with an inflow{close_match(spec.target, names)}; "
