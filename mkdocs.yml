@@ -50,6 +50,7 @@ nav:
       - "Suite v4: team-spread study": learning/study_team.md
       - "Suite v4: learning check": learning/README.md
   - Extending:
+      - Your own network (from_sumo): from_sumo.md
       - Your own reward and observation: plugins.md
       - Your own fault kind: faults.md
       - Single-agent Gymnasium env: single_agent.md

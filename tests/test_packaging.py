@@ -65,7 +65,7 @@ def test_lock_pins_every_installed_dependency():
             pins[_canonical(name)] = version.strip()
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     todo = [(Requirement(r), "pyproject.toml") for r in project["dependencies"]]
-    todo += [(Requirement(r), f"pyproject.toml [{extra}]") for extra in ("agents", "leaderboard", "ray", "test")
+    todo += [(Requirement(r), f"pyproject.toml [{extra}]") for extra in ("agents", "leaderboard", "ray", "test", "docs")
              for r in project["optional-dependencies"][extra]]
     problems, walked, complete = [], set(), True
     while todo:
