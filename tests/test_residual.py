@@ -46,14 +46,14 @@ def test_zero_residual_is_exactly_the_no_recovery_run(make_env, sid):
         assert ids_a == ids_b and np.array_equal(v_a, v_b)
 
 
-# Measured (seed 0 / 1, SUMO 1.28): figure_eight_1 max 0.088, mean 0.0081 m/s; merge_1 (seed 1) max 1.48,
-# mean 0.0065 m/s. The Python IDM matches SUMO's to < 1e-6 m/s per step away from junctions; what is left
-# comes from a one-substep lag where SUMO starts braking for something it alone sees (a junction, a merging
-# vehicle), and on the merge from its gap-acceptance decisions, which amplify any tiny change (nominal SUMO
-# with the CAVs' accel 0.05% higher differs as much: max 1.30, mean 0.0036 m/s on seed 1; on seed 0 both
-# diverge to ~22 m/s max, ~0.5 m/s mean).
+# Measured on suite v5 (seed 0 of both, SUMO 1.28, 2026-12-22): figure_eight_1 max 0.088, mean 0.0081 m/s;
+# merge_1 max 0.379, mean 0.0051 m/s. The Python IDM matches SUMO's to < 1e-6 m/s per step away from
+# junctions; what is left comes from a one-substep lag where SUMO starts braking for something it alone
+# sees (a junction, a merging vehicle), and on the merge from its gap-acceptance decisions, which amplify
+# any tiny change (nominal SUMO with the CAVs' accel 0.05% higher: figure_eight_1 max 0.132, mean 0.0141;
+# merge_1 max 0.012, mean 0.0012 m/s). The bounds are about 1.6x the measured values, on the first seed.
 @pytest.mark.parametrize(("sid", "seed", "max_gap", "mean_gap"),
-                         [("figure_eight_1", 0, 0.3, 0.03), ("merge_1", 1, 3.0, 0.03)])
+                         [("figure_eight_1", 0, 0.15, 0.013), ("merge_1", 0, 0.6, 0.008)])
 def test_tiny_residual_tracks_the_no_recovery_run(make_env, sid, seed, max_gap, mean_gap):
     quiet = {"human.accel_noise": 0.0}  # Flow's human noise (figure eight) amplifies any change; this is about IDM
     none = rollout(make_env, sid, 0.0, seed, **{"control.actions": "never"}, **quiet)
