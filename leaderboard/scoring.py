@@ -195,7 +195,7 @@ def score(folder: str | Path | None, *, suite: Suite | None = None, split: str =
             if ray is not None:
                 results = _run_ray(shared, suite, scenarios, seeds, staged, conn, ray)
             else:
-                results = _run([{**shared, "scenario": sid} for sid in scenarios], workers)
+                results = score_tasks([{**shared, "scenario": sid} for sid in scenarios], workers)
             failed = [r["reason"] for r in results if r["status"] != "complete"]
             store.finish_run(conn, run_id, "failed" if failed else "complete", reasons.join(failed) or None)
         except BaseException as exc:
@@ -232,8 +232,9 @@ def _payload(sub: Submission) -> dict[str, Any]:
             "holds": sub.holds}
 
 
-def _run(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[dict[str, Any]]:
-    """Run tasks (in ``workers`` processes); stop starting new ones after the first failure. A worker
+def score_tasks(tasks: list[dict[str, Any]], workers: int, task_fn=score_task) -> list[dict[str, Any]]:
+    """Run scoring tasks (one per scenario; in ``workers`` processes), ``task_fn`` each (default
+    :func:`score_task`); stop starting new ones after the first failure. A worker
     process that dies (``BrokenProcessPool``) is its task's recorded failure."""
     if workers <= 1:
         results = []

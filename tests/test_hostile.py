@@ -474,7 +474,7 @@ def test_a_dead_scoring_worker_is_a_recorded_failure(db, suite):
     conn = store.connect(db)
     run = store.start_run(conn, name="pool", kind="submission", algorithm="-", digest="-", split="dev",
                           suite_version=suite.version, versions={}, info={})
-    results = scoring._run([{"scenario": "grid_0", "db": str(db), "run_id": run}], 2, task_fn=_worker_dies)
+    results = scoring.score_tasks([{"scenario": "grid_0", "db": str(db), "run_id": run}], 2, task_fn=_worker_dies)
     assert [r["status"] for r in results] == ["failed"]
     assert results[0]["reason"].startswith("scorer-error: a scoring worker process failed (BrokenProcessPool)")
     store.finish_run(conn, run, "failed", results[0]["reason"])
