@@ -32,6 +32,22 @@ advantages say otherwise:
   The per-agent form was tried on the figure eight for issue 10 (``docs/learning/probes_2026-12-16``):
   it moved the policy no further (per-agent KL 0.0002-0.0055 per batch at ``lr_max``, never the
   target) and did not beat no recovery on validation seeds, so the joint ratio stays the default.
+* **One advantage for the team** (``advantage = "joint"``, the default: GAE on the team reward with
+  one centralized value, every agent's action credited with the step's team advantage) or **one per
+  agent** (``advantage = "per_agent"``, MAPPO-style; :mod:`agents.advantages` has the formulas): the
+  critic puts one value head on every agent's output token (CAV slots, then lights; the same encoder,
+  the pooled feature beside each token; empty slots masked), GAE runs per agent on the shared team
+  reward with the same gamma / lambda, each agent's own value its baseline (an absent agent's value
+  is the team's, the mean over the agents present, so a slot that empties or changes vehicle still
+  bootstraps), and the surrogate is per agent: each present agent's ratio clipped, times its own
+  advantage (normalised per minibatch over the present agents), averaged over present agents and
+  over the steps under recovery control; the value loss is per present agent. It needs
+  ``ratio = "agent"`` (a per-agent advantage multiplies a per-agent ratio) and so ``team_spread = 0``.
+  On one team reward every agent's value estimates the same team return, so the per-agent
+  advantages have the team's expectation: they differ by each baseline's error and by the per-agent
+  clipping, not by a counterfactual credit. Evaluation and export are unchanged (only the critic and
+  the loss differ). Issue 26 (item 2): the comparison with the joint advantage on validation seeds,
+  ``pz-study --plan credit_v5``, is pending.
 * **Separate actor and critic** (their networks share no parameters): one Adam with a group each
   (actor ``lr``, ``critic_lr`` 1e-3, eps 1e-5), gradients clipped per network at ``max_grad_norm``
   15 / ``critic_max_grad_norm`` 10, so that only outliers are clipped (pre-clip norms are logged;
@@ -143,6 +159,10 @@ class TrainConfig:
     # the clip fraction and the KL are means over present agents); "joint": one ratio of the joint
     # action of all agents (TorchRL's ClipPPOLoss on the summed log-probability)
     ratio: Literal["agent", "joint"] = "joint"
+    # "joint": GAE on the team reward with one centralized value (the step's team advantage for every
+    # agent); "per_agent": one value per agent token, GAE per agent, each agent's ratio times its own
+    # advantage (agents.advantages; MAPPO-style). Needs ratio = "agent" and team_spread = 0.
+    advantage: Literal["joint", "per_agent"] = "joint"
     kl_target: float = 0.02  # the actor stops for the batch once the approximate KL exceeds this (0: never)
     entropy_cav: float = 0.0  # entropy coefficient of the CAV head (joint entropy of its agents)
     entropy_tl: float = 0.01  # ... of the light head
@@ -244,6 +264,12 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
         raise ConfigError("value_norm_decay must be in (0, 1], init_spread > 0 and init_follow in (0, 1)")
     if cfg.team_spread < 0:
         raise ConfigError(f"team_spread must be >= 0 (m/s^2; 0 = off), got {cfg.team_spread}")
+    if cfg.advantage == "per_agent" and cfg.team_spread > 0:
+        raise ConfigError('advantage = "per_agent" needs team_spread = 0: with a shared noise the agents\' actions '
+                          'are not independent, so there is no per-agent probability for its per-agent ratio')
+    if cfg.advantage == "per_agent" and cfg.ratio != "agent":
+        raise ConfigError('advantage = "per_agent" needs ratio = "agent": each agent\'s own advantage multiplies '
+                          'its own ratio')
     if cfg.team_spread > 0 and cfg.ratio != "joint":
         raise ConfigError('team_spread needs ratio = "joint": with a shared noise the agents\' actions are not '
                           'independent, so there is no per-agent probability to clip')

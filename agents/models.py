@@ -8,7 +8,8 @@ LayerNorm); ``ppo`` (the baseline) is the same network with the attention block 
 per-agent layers with shared weights and nothing shared across agents. Heads: CAV acceleration
 (TanhNormal location and scale), light action (logits: follow / extend / end green, or keep /
 switch), and a centralized value from the pooled tokens (the memory token for attention, the mean
-over present tokens for the baseline).
+over present tokens for the baseline) - or, for ``advantage = "per_agent"``, one value per agent
+token (:class:`RecoveryAgentCritic`).
 Nothing depends on the number of agents, so one network runs on every variant of a family.
 :meth:`RecoveryActor.init_nominal` makes a fresh actor's deterministic actions exactly nominal.
 """
@@ -166,3 +167,25 @@ class RecoveryCritic(nn.Module):
     def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.encoder(cav_obs, tl_obs)[2])
 
+
+
+class RecoveryAgentCritic(nn.Module):
+    """Encoder + one value head applied to every agent's output token: [B, Nc + Nt] values, CAV slots
+    then lights (the order of the tokens and of ``agents.advantages.agent_log_probs``).
+
+    The head reads each token with the pooled feature beside it ([token_i; pooled], 2 x dim), so
+    every agent's value sees the whole scene with either encoder (the baseline's tokens do not see
+    each other). Empty CAV slots give 0 (masked). Used by ``advantage = "per_agent"`` (training only).
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.encoder = Encoder(cfg)
+        self.head = nn.Sequential(nn.Linear(2 * cfg.dim, cfg.hidden), nn.Tanh(), nn.Linear(cfg.hidden, 1))
+
+    def forward(self, cav_obs: torch.Tensor, tl_obs: torch.Tensor) -> torch.Tensor:
+        cav, tl, pooled = self.encoder(cav_obs, tl_obs)
+        tokens = torch.cat([cav, tl], dim=-2)
+        value = self.head(torch.cat([tokens, pooled.unsqueeze(-2).expand_as(tokens)], dim=-1))[..., 0]
+        present = torch.cat([presence("cav", cav_obs), presence("tl", tl_obs)], dim=-1)
+        return value * present.to(value.dtype)

@@ -22,7 +22,7 @@ from torch import nn
 from torch.distributions import Categorical
 from torchrl.modules import ProbabilisticActor, TanhNormal
 
-from agents.models import FEATURES, KINDS, ModelConfig, RecoveryActor, RecoveryCritic, presence
+from agents.models import FEATURES, KINDS, ModelConfig, RecoveryActor, RecoveryAgentCritic, RecoveryCritic, presence
 
 
 class SlotTanhNormal(TanhNormal):
@@ -206,9 +206,23 @@ class CriticValue(_GroupNet):
         self.seen.fill_(True)
 
 
+class AgentCriticValue(CriticValue):
+    """:class:`CriticValue` of a :class:`~agents.models.RecoveryAgentCritic`: one value per agent
+    ([..., Nc + Nt], return units; an empty slot's is the running mean), the same running statistics."""
+
+    def forward(self, *obs: torch.Tensor):
+        cav, tl, lead = self.inputs(*obs)
+        value = self.net(cav, tl)
+        return value.reshape(*lead, value.shape[-1]) * self.std + self.mean
+
+
 def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tuple[float, float],
-                  init_spread: float | None = None, init_follow: float = 0.8, team_spread: float | None = None):
+                  init_spread: float | None = None, init_follow: float = 0.8, team_spread: float | None = None,
+                  agent_values: bool = False):
     """(actor, critic) TorchRL modules for the groups of one env (``("cav",)``, ``("tl",)`` or both).
+
+    The critic writes ``state_value`` [..., 1], or with ``agent_values`` (``advantage = "per_agent"``)
+    ``agent_value`` [..., Nc + Nt], one per agent (:class:`AgentCriticValue`).
 
     With ``init_spread`` (m/s^2) the actor starts at nominal (:meth:`RecoveryActor.init_nominal`):
     CAV location 0 with a spread of about ``init_spread`` (the pre-tanh scale times the half range),
@@ -239,7 +253,11 @@ def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tupl
         distribution_kwargs={"distribution_map": dist_map, "name_map": names, "extra_kwargs": extra},
         return_log_prob=True, log_prob_key="sample_log_prob",
     )
-    critic = TensorDictModule(CriticValue(RecoveryCritic(cfg), groups), in_keys=in_keys, out_keys=["state_value"])
+    if agent_values:
+        critic = TensorDictModule(AgentCriticValue(RecoveryAgentCritic(cfg), groups), in_keys=in_keys,
+                                  out_keys=["agent_value"])
+    else:
+        critic = TensorDictModule(CriticValue(RecoveryCritic(cfg), groups), in_keys=in_keys, out_keys=["state_value"])
     return actor, critic
 
 

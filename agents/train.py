@@ -7,8 +7,9 @@ A TorchRL ``Collector`` (``--workers`` > 1: one env per process; ``--ray``: Torc
 with one env per Ray worker, the learner in this process, the same batches) gathers batches from the env under
 its act-only-on-faults gate; GAE runs over whole trajectories; the critic is fit on every step and
 the actor (``ClipPPOLoss`` without a critic, per-head entropy, KL early stopping) only on the steps
-under recovery control. The policy starts at nominal (``agents.config`` lists every choice). Each
-batch's row in ``log.csv`` has the approximate KL, clip fraction, entropy per head and agent,
+under recovery control; ``advantage = "per_agent"`` gives each agent its own value, advantage and
+ratio instead (:mod:`agents.advantages`). The policy starts at nominal (``agents.config`` lists
+every choice). Each batch's row in ``log.csv`` has the approximate KL, clip fraction, entropy per head and agent,
 explained variance, controlled share, the actor's learning rate and the pre-clip gradient norms.
 The run folder gets ``config.json`` (the resolved configs, gamma and lambda included), ``log.csv``
 (TensorBoard events too when installed), ``checkpoints/`` (written atomically, so a crash leaves
@@ -40,6 +41,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 import mixedautonomy_env as ma
+from agents.advantages import agent_log_probs, agent_value_loss, clipped_surrogate, normalize_advantage, write_agent_gae
 from agents.checkpoint import CheckpointError, checkpoint_state, load_checkpoint, save_checkpoint
 from agents.cli import parse_train_args
 from agents.config import TrainConfig, discounts, family_defaults, family_defaults_path, load_train_config
@@ -87,16 +89,6 @@ def head_entropy(dist, samples: int = 1) -> torch.Tensor:
         return dist.entropy().sum(-1)
     value = dist.rsample((samples,))
     return -dist.log_prob(value).mean(0).sum(-1)
-
-
-def agent_log_probs(dist, steps) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each agent's log-probability of its action and its presence, all heads side by side: ([B, A],
-    [B, A]); an empty slot has log-probability 0 and presence 0."""
-    lps, present = [], []
-    for key, d in dist.dists.items():
-        lps.append(d.log_prob(steps[key]).reshape(d.present.shape))
-        present.append(d.present)
-    return torch.cat(lps, -1), torch.cat(present, -1)
 
 
 class RecoveryPPOLoss(ClipPPOLoss):
@@ -152,8 +144,10 @@ class Trainer:
         gamma, lmbda = discounts(cfg, self.scenario.family, self.scenario.step_length * cfg.hold)
         model = dataclasses.replace(cfg.model, light_actions=lights, team=cfg.team_spread > 0 and "cav" in self.groups)
         self.cfg = cfg = dataclasses.replace(cfg, gamma=gamma, lmbda=lmbda, model=model)
+        self.per_agent = cfg.advantage == "per_agent"  # one value, advantage and ratio per agent
         self.actor, self.critic = build_modules(cfg.model, self.groups, self.bounds, init_spread=cfg.init_spread,
-                                                init_follow=cfg.init_follow, team_spread=cfg.team_spread)
+                                                init_follow=cfg.init_follow, team_spread=cfg.team_spread,
+                                                agent_values=self.per_agent)
         self.actor.to(self.device)
         self.critic.to(self.device)
         coeffs = {"cav": cfg.entropy_cav, "tl": cfg.entropy_tl}
@@ -163,9 +157,10 @@ class Trainer:
                                     normalize_advantage=True)
         self.loss.set_keys(sample_log_prob="sample_log_prob", advantage="advantage",
                            action=self.action_keys if len(self.action_keys) > 1 else self.action_keys[0])
-        self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=self.critic, average_gae=False,
-                       deactivate_vmap=True)
-        self.gae.set_keys(reward="team_reward", value="state_value", done="done", terminated="terminated")
+        if not self.per_agent:
+            self.gae = GAE(gamma=gamma, lmbda=lmbda, value_network=self.critic, average_gae=False,
+                           deactivate_vmap=True)
+            self.gae.set_keys(reward="team_reward", value="state_value", done="done", terminated="terminated")
         self.optim = torch.optim.Adam([{"params": list(self.actor.parameters()), "lr": cfg.lr},
                                        {"params": list(self.critic.parameters()), "lr": cfg.critic_lr}],
                                       eps=cfg.adam_eps)
@@ -291,7 +286,8 @@ class Trainer:
         return [float(x) for x in ep[done]]
 
     def recovery_batch(self, data) -> Batch:
-        """GAE over the batch's whole trajectories, written into the tensordict the update reads (on
+        """GAE over the batch's whole trajectories (per agent with ``advantage = "per_agent"``:
+        :func:`agents.advantages.write_agent_gae`), written into the tensordict the update reads (on
         the training device: on CUDA ``.to`` makes a copy, so GAE runs on the moved tensordict, never
         on the collector's), then the flat steps: all of them for the critic, those under recovery
         control (whose actions were applied) for the actor - all of them if ``recovery_steps_only``
@@ -300,34 +296,32 @@ class Trainer:
         data = data.to(self.device)
         data.set(("next", "team_reward"), data["next", g, "reward"][..., 0, :])
         with torch.no_grad():
-            self.gae(data)
+            if self.per_agent:
+                write_agent_gae(data, self.critic, self.groups, self.cfg.gamma, self.cfg.lmbda)
+            else:
+                self.gae(data)
         flat = data.reshape(-1)
         control = flat["next", g, "info", "under_control"][:, 0].bool()
         actor = flat[control] if self.cfg.recovery_steps_only else flat
         return Batch(actor, flat, float(control.float().mean()))
 
     def agent_ratio_loss(self, steps, old_lp: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``ratio = "agent"``: PPO's clipped surrogate with one ratio per present agent and the step's
-        shared advantage (normalised over the minibatch), averaged over present agents; the entropy
-        bonus per head as the joint loss has it. ``old_lp`` [B, A]: the collecting policy's per-agent
-        log-probabilities (:meth:`old_agent_log_probs`). ``kl`` is E[r - 1 - log r] per agent."""
+        """``ratio = "agent"``: PPO's clipped surrogate with one ratio per present agent
+        (:func:`agents.advantages.clipped_surrogate`) times the step's shared advantage (normalised
+        over the minibatch) - or, with ``advantage = "per_agent"``, each agent's own (normalised over
+        the minibatch's present agents) - averaged over present agents; the entropy bonus per head as
+        the joint loss has it. ``old_lp`` [B, A]: the collecting policy's per-agent log-probabilities
+        (:meth:`old_agent_log_probs`). ``kl`` is E[r - 1 - log r] per agent."""
         dist = self.actor.get_dist(steps)
         lp, present = agent_log_probs(dist, steps)
-        log_ratio = (lp - old_lp) * present
-        ratio = log_ratio.exp()
-        adv = steps["advantage"].reshape(-1, 1)
-        adv = (adv - adv.mean()) / adv.std().clamp(min=1e-6) if adv.numel() > 1 else adv
-        eps = self.cfg.clip_epsilon
-        surrogate = torch.minimum(ratio * adv, ratio.clamp(1.0 - eps, 1.0 + eps) * adv)
-        n = present.sum().clamp(min=1.0)
+        if self.per_agent:
+            adv = normalize_advantage(steps["agent_advantage"], present)
+        else:
+            adv = normalize_advantage(steps["advantage"].reshape(-1, 1))
+        out = clipped_surrogate(lp, old_lp, adv, present, self.cfg.clip_epsilon)
         coeffs = {"cav": self.cfg.entropy_cav, "tl": self.cfg.entropy_tl}
         entropy = sum(coeffs[g] * head_entropy(d).mean() for (g, _), d in dist.dists.items() if coeffs[g])
-        with torch.no_grad():
-            kl = ((ratio - 1.0 - log_ratio) * present).sum() / n
-            clipped = (((ratio - 1.0).abs() > eps).to(ratio.dtype) * present).sum() / n
-        return {"loss_objective": -(surrogate * present).sum() / n,
-                "loss_entropy": -entropy if torch.is_tensor(entropy) else torch.zeros(()),
-                "clip_fraction": clipped, "kl": kl}
+        return {**out, "loss_entropy": -entropy if torch.is_tensor(entropy) else torch.zeros(())}
 
     @torch.no_grad()
     def old_agent_log_probs(self, steps) -> torch.Tensor:
@@ -365,8 +359,15 @@ class Trainer:
                      kl_stop_epoch=0)
         if n_all == 0:
             return stats
-        stats["explained_variance"] = explained_variance(batch.critic["state_value"], batch.critic["value_target"])
-        critic.update_stats(batch.critic["value_target"], cfg.value_norm_decay)
+        if self.per_agent:  # the present agents' values and targets
+            present = batch.critic["agent_present"]
+            values, targets = batch.critic["agent_value"][present], batch.critic["agent_value_target"][present]
+        else:
+            values, targets = batch.critic["state_value"], batch.critic["value_target"]
+        if targets.numel() == 0:  # per agent: no agent present in the whole batch
+            return stats
+        stats["explained_variance"] = explained_variance(values, targets)
+        critic.update_stats(targets, cfg.value_norm_decay)
         actor_params, critic_params = self.optim.param_groups[0]["params"], self.optim.param_groups[1]["params"]
         logs: dict[str, list[float]] = {k: [] for k in ("loss_objective", "loss_entropy", "clip_fraction",
                                                         "grad_norm_actor", "clipped_actor", "loss_critic",
@@ -419,9 +420,13 @@ class Trainer:
             group["lr"] = min(cfg.lr_max, group["lr"] * 1.5)
 
     def critic_loss(self, steps) -> torch.Tensor:
-        """Half the mean squared error of the critic in normalised units (clipped with ``value_clip``)."""
+        """Half the mean squared error of the critic in normalised units (clipped with ``value_clip``);
+        per present agent with ``advantage = "per_agent"`` (:func:`agents.advantages.agent_value_loss`)."""
         critic = self.critic.module
         pred = critic.normalize(critic(*(steps[k] for k in self.critic.in_keys)))
+        if self.per_agent:
+            return agent_value_loss(pred, critic.normalize(steps["agent_value_target"]), steps["agent_present"],
+                                    critic.normalize(steps["agent_value"]), self.cfg.value_clip)
         target = critic.normalize(steps["value_target"])
         loss = (pred - target).pow(2)
         if self.cfg.value_clip:

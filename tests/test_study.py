@@ -254,3 +254,52 @@ def test_a_run_killed_half_way_is_kept_for_its_resume(tmp_path):
     st.train_task(run).prepare()
     st.train_task(other).prepare()
     assert (st.run_dir(run) / "checkpoints" / "last.pt").is_file() and not st.run_dir(other).exists()
+
+
+def test_algo_variants_train_one_algo_with_two_configs(tmp_path):
+    """``ALGO+NAME`` in ``algos`` trains ALGO with ``[algo_variants.NAME]`` over the plan's train config
+    (its own --config file), is scored as its own system against the same checkpoint-free references,
+    and enters the fingerprint; a bad variant is an error naming its key."""
+    text = TINY.replace('algos = ["ppo-attn", "ppo"]', 'algos = ["ppo-attn", "ppo-attn+per_agent"]') + (
+        '[algo_variants.per_agent]\nadvantage = "per_agent"\nratio = "agent"\nteam_spread = 0.0\n')
+    plan = study.load_plan(_plan(tmp_path, text))
+    assert plan.algos == ("ppo-attn", "ppo-attn+per_agent") and study.base_algo(plan.algos[1]) == "ppo-attn"
+    assert plan.algo_train_config("figure_eight", "ppo-attn+per_agent") == {
+        "eval_episodes": 1, "advantage": "per_agent", "ratio": "agent", "team_spread": 0.0}
+    assert plan.algo_train_config("figure_eight", "ppo-attn") == {"eval_episodes": 1}
+    assert plan.system_order == ("ppo-attn", "ppo-attn+per_agent", "none", "expert")
+    assert plan.fingerprint()["algo_variants"]["per_agent"]["advantage"] == "per_agent"
+    assert "algo_variants" not in study.load_plan(_plan(tmp_path)).fingerprint()  # older studies' fingerprint
+    st = study.Study(plan, tmp_path / "out")
+    st.prepare_out(resume=False)
+    runs = {r.algo: r for r in st.train_runs()}
+    cmd = st.train_task(runs["ppo-attn+per_agent"]).commands[0]
+    config = tmp_path / "out" / "train_config__figure_eight__per_agent.toml"
+    assert cmd[cmd.index("--algo") + 1] == "ppo-attn" and cmd[cmd.index("--config") + 1] == str(config)
+    assert 'advantage = "per_agent"' in config.read_text()
+    assert str(st.run_dir(runs["ppo-attn+per_agent"])).endswith("ppo-attn+per_agent__figure_eight_1__s0")
+    plain = st.train_task(runs["ppo-attn"]).commands[0]
+    assert plain[plain.index("--config") + 1] == str(tmp_path / "out" / "train_config.toml")
+    ev = st.eval_task(runs["ppo-attn+per_agent"].system, ["figure_eight_1"], st.checkpoint(runs["ppo-attn+per_agent"]),
+                      "ppo-attn+per_agent").commands[0]
+    assert ev[ev.index("--algo") + 1] == "ppo-attn", "pz-eval checks the checkpoint's own algo"
+    for bad, key in ((text.replace("ppo-attn+per_agent", "ppo-attn+other"), "'algos'"),
+                     (text.replace("[algo_variants.per_agent]", "[algo_variants.unused]"), "'algos'"),
+                     (text + "frames = 5\n", "'algo_variants.per_agent.frames'"),
+                     (text.replace("team_spread = 0.0\n", ""), None)):
+        if key is None:  # loads, but pz-train refuses it (the family's team spread): caught before anything is written
+            with pytest.raises(study.PlanError, match="'algo_variants.per_agent' is not a valid pz-train config"):
+                study.Study(study.load_plan(_plan(tmp_path, bad)), tmp_path / "bad").prepare_out(resume=False)
+            assert not (tmp_path / "bad").exists()
+        else:
+            with pytest.raises(study.PlanError, match=key):
+                study.load_plan(_plan(tmp_path, bad))
+
+
+def test_the_credit_plan_compares_the_advantages_on_validation_seeds_only():
+    plan = study.load_plan("credit_v5")
+    assert plan.algos == ("ppo-attn", "ppo-attn+per_agent", "ppo-attn+joint_indep")
+    assert plan.eval_seeds == tuple(range(90000, 90020)) and plan.train_config["eval_seed"] == 90000
+    assert plan.algo_variants["per_agent"]["advantage"] == "per_agent" and plan.family_defaults
+    est = study.Study(plan, Path("unused"), workers=2).estimate()
+    assert est["training_runs"] == 18 and est["eval_episodes"] == 440

@@ -4,7 +4,8 @@
 
 A plan (``configs/study/paper.toml``, the full study; ``configs/study/smoke.toml``, a tiny one) fixes
 the seen and unseen variants, the algos, training seeds, frames per run, held-out evaluation seeds,
-the references and the output folder. The study
+the references and the output folder (and ``[algo_variants.NAME]`` tables: ``ALGO+NAME`` in ``algos``
+trains ALGO with that table over the plan's train config, to compare two configs of one algo). The study
 
 1. trains every (algo, seen variant, training seed) with ``pz-train`` (a subprocess each; ``--workers``
    run at once); a run whose folder holds ``checkpoints/final.pt`` is done and never repeated;
@@ -67,9 +68,11 @@ from agents.study.plan import (
     REFERENCES,
     REQUIRED_KEYS,
     SYSTEM_ORDER,
+    VARIANT_SEP,
     CostModel,
     Plan,
     PlanError,
+    base_algo,
     check_train_config,
     load_plan,
     parse_plan,
@@ -95,9 +98,9 @@ from agents.study.stats import Stat, load_results, paired_arrays, paired_stat, p
 __all__ = [
     "CLAIMS", "COLOURS", "COST_KEYS", "DEFAULT_EPISODE_S", "DEFAULT_EVAL_STARTUP_S", "DEFAULT_TRAIN_EVAL_EPISODES",
     "DEFAULT_TRAIN_FRAMES_PER_S", "DEFAULT_TRAIN_STARTUP_S", "FAMILIES", "LABELS", "PLAN_KEYS", "PLOT_METRICS",
-    "RAY_TRAIN_WORKERS", "REFERENCES", "REQUIRED_KEYS", "SEEN_METRICS", "SYSTEM_ORDER", "UNSEEN_METRICS", "Claim",
-    "CostModel", "Outcome", "Plan", "PlanError", "Report", "Stat", "Study", "Table", "Task", "TrainRun",
-    "atomic_write", "check_train_config", "child_env", "claims_table", "comparison_table", "contiguous",
+    "RAY_TRAIN_WORKERS", "REFERENCES", "REQUIRED_KEYS", "SEEN_METRICS", "SYSTEM_ORDER", "UNSEEN_METRICS", "VARIANT_SEP",
+    "Claim", "CostModel", "Outcome", "Plan", "PlanError", "Report", "Stat", "Study", "Table", "Task", "TrainRun",
+    "atomic_write", "base_algo", "check_train_config", "child_env", "claims_table", "comparison_table", "contiguous",
     "equity_table", "learning_curve", "load_plan", "load_results", "main", "paired_arrays", "paired_stat",
     "parse_args", "parse_plan", "pooled_stat", "preservation_table", "recovered_table", "resolve_plan_path",
     "toml_dumps", "ttest_table", "variants_table", "verdict", "write_plots", "write_report",

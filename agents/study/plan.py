@@ -1,6 +1,12 @@
 """A study's plan: the TOML that fixes what a study trains and evaluates (variants, algos, seeds, frames,
 references, output folder, train config), validated strictly so that every error names its key, and the
-cost model of its CPU-time estimate (per-family default rates measured on the development machine)."""
+cost model of its CPU-time estimate (per-family default rates measured on the development machine).
+
+Algo variants compare two train configs of one algo: ``algos = ["ppo-attn", "ppo-attn+per_agent"]``
+with a table ``[algo_variants.per_agent]`` trains the second as ``pz-train --algo ppo-attn`` with that
+table merged over the plan's ``train_config`` (and its family's table); ``ALGO+NAME`` is the system's
+name in run folders, records and tables (``+``: a name every file system takes).
+"""
 
 from __future__ import annotations
 
@@ -17,6 +23,12 @@ from mixedautonomy_env.families import FAMILIES as FAMILY_REGISTRY
 
 REFERENCES = ("none", "expert")
 SYSTEM_ORDER = ALGOS + REFERENCES
+VARIANT_SEP = "+"  # "ppo-attn+per_agent": ppo-attn with the plan's [algo_variants.per_agent] table
+
+
+def base_algo(algo: str) -> str:
+    """The pz-train algo of a plan's algo: ``ppo-attn`` for ``ppo-attn`` and ``ppo-attn+per_agent``."""
+    return algo.partition(VARIANT_SEP)[0]
 FAMILIES = tuple(sorted(FAMILY_REGISTRY))
 
 # Measured on the 2-core development machine (2026-12-15; see the plan files): CPU seconds, the
@@ -77,6 +89,7 @@ class Plan:
     families: dict[str, str]  # scenario id -> family, for every plan variant
     # pz-train applies each family's configs/train/families/<family>.toml (False: --no-family-defaults)
     family_defaults: bool = True
+    algo_variants: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)  # NAME -> its table
 
     @property
     def variants(self) -> tuple[str, ...]:
@@ -89,6 +102,21 @@ class Plan:
 
         base = {k: v for k, v in self.train_config.items() if k not in FAMILIES}
         return merge_tables(base, self.train_config.get(family, {}))
+
+    def algo_train_config(self, family: str, algo: str) -> dict[str, Any]:
+        """The train config of ``algo``'s runs on ``family``: :meth:`family_train_config`, with the
+        ``[algo_variants.NAME]`` table merged over it for an algo variant ``ALGO+NAME``."""
+        from mixedautonomy_env.config import merge_tables
+
+        name = algo.partition(VARIANT_SEP)[2]
+        return merge_tables(self.family_train_config(family), self.algo_variants[name]) if name else (
+            self.family_train_config(family))
+
+    @property
+    def system_order(self) -> tuple[str, ...]:
+        """The plan's algos (each variant after its algo) then its references, in SYSTEM_ORDER."""
+        algos = sorted(self.algos, key=lambda a: (ALGOS.index(base_algo(a)), self.algos.index(a)))
+        return (*algos, *(r for r in REFERENCES if r in self.references))
 
     def family_variants(self, family: str, role: str = "all") -> tuple[str, ...]:
         pool = {"seen": self.seen, "unseen": self.unseen, "all": self.variants}[role]
@@ -106,11 +134,12 @@ class Plan:
                 "eval_seeds": list(self.eval_seeds), "references": list(self.references),
                 "train_config": self.train_config,
                 # only when on: studies begun before per-family defaults existed ran without them
-                **({"family_defaults": True} if self.family_defaults else {})}
+                **({"family_defaults": True} if self.family_defaults else {}),
+                **({"algo_variants": self.algo_variants} if self.algo_variants else {})}
 
 
 PLAN_KEYS = ("name", "description", "seen", "unseen", "algos", "train_seeds", "frames", "eval_seeds",
-             "references", "output", "train_config", "family_defaults", "cost")
+             "references", "output", "train_config", "family_defaults", "cost", "algo_variants")
 REQUIRED_KEYS = ("seen", "unseen", "algos", "train_seeds", "frames", "eval_seeds", "references", "output")
 COST_KEYS = ("train_frames_per_s", "episode_s", "train_startup_s", "eval_startup_s")
 
@@ -168,7 +197,21 @@ def parse_plan(data: dict[str, Any], where: str = "<plan>") -> Plan:
 
     seen = names("seen", known, empty=False)
     unseen = names("unseen", known, empty=True)
-    algos = names("algos", ALGOS, empty=False)
+    algo_variants = data.get("algo_variants", {})
+    if not isinstance(algo_variants, dict) or not all(isinstance(v, dict) for v in algo_variants.values()):
+        raise fail(f"'algo_variants' must be a table of tables (NAME = keys of configs/train/<algo>.toml), "
+                   f"got {algo_variants!r}")
+    for name, table in algo_variants.items():
+        if not name.replace("_", "").isalnum() or not name.isascii():
+            raise fail(f"'algo_variants.{name}': a variant's name is letters, digits and '_'")
+        for key in ("algo", "frames", *FAMILIES):
+            if key in table:
+                raise fail(f"'algo_variants.{name}.{key}' is not allowed (a variant is one flat train config "
+                           "over the plan's)")
+    allowed = (*ALGOS, *(f"{a}{VARIANT_SEP}{n}" for a in ALGOS for n in algo_variants))
+    algos = names("algos", allowed, empty=False)
+    if unused := sorted(set(algo_variants) - {a.partition(VARIANT_SEP)[2] for a in algos}):
+        raise fail(f"'algo_variants' defines {', '.join(unused)} but no 'algos' entry uses it")
     references = names("references", REFERENCES, empty=True)
     if both := sorted(set(seen) & set(unseen)):
         raise fail(f"'seen' and 'unseen' share {', '.join(both)}")
@@ -209,7 +252,8 @@ def parse_plan(data: dict[str, Any], where: str = "<plan>") -> Plan:
     cost = _parse_cost(data.get("cost", {}), fail, known)
     return Plan(path=where, name=name, seen=seen, unseen=unseen, algos=algos, train_seeds=tuple(seeds),
                 frames=frames, eval_seeds=eval_seeds, references=references, output=output,
-                train_config=train_config, cost=cost, families=families, family_defaults=family_defaults)
+                train_config=train_config, cost=cost, families=families, family_defaults=family_defaults,
+                algo_variants=algo_variants)
 
 
 def _is_int(v: Any) -> bool:
@@ -290,16 +334,18 @@ def _parse_cost(value: Any, fail, known: Sequence[str]) -> CostModel:
     return CostModel(**tables, **scalars)
 
 
-def check_train_config(plan: Plan, path: Path, family: str | None = None) -> None:
-    """The plan's train_config (of ``family``'s runs, written to ``path``) must load for every algo
-    (pz-train would reject it otherwise)."""
+def check_train_config(plan: Plan, path: Path, family: str | None = None, algo: str | None = None) -> None:
+    """The plan's train_config (of ``family``'s runs - of ``algo``'s only, given one - written to
+    ``path``) must load for every algo (pz-train would reject it otherwise)."""
     from agents.config import load_train_config
     from mixedautonomy_env.config import ConfigError
 
     name = "train_config" if family is None or family not in plan.train_config else f"train_config.{family}"
-    for algo in plan.algos:
+    if algo is not None and VARIANT_SEP in algo:
+        name = f"algo_variants.{algo.partition(VARIANT_SEP)[2]}"
+    for a in plan.algos if algo is None else (algo,):
         try:
-            load_train_config(algo, path, family=family if plan.family_defaults else None)
+            load_train_config(base_algo(a), path, family=family if plan.family_defaults else None)
         except ConfigError as exc:
             raise PlanError(f"plan {plan.path}: '{name}' is not a valid pz-train config: {exc}") from exc
 

@@ -17,7 +17,7 @@ import numpy as np
 from agents import ALGOS
 from agents.study.claims import CLAIMS, LABELS, SEEN_METRICS, UNSEEN_METRICS, Claim
 from agents.study.files import atomic_write
-from agents.study.plan import SYSTEM_ORDER, Plan
+from agents.study.plan import Plan
 from agents.study.plots import write_plots
 from agents.study.stats import Stat, _pct, load_results, paired_arrays, paired_stat, pooled_stat, verdict
 
@@ -29,7 +29,7 @@ class Report:
         self.plan, self.out = plan, out
         self.results = load_results(plan, out)
         present = {s for s, _ in self.results}
-        self.systems = tuple(s for s in SYSTEM_ORDER if s in present and (s in plan.algos or s in plan.references))
+        self.systems = tuple(s for s in plan.system_order if s in present)
         subject = next((a for a in ALGOS if a in plan.algos), plan.algos[0])
         self.subject = subject
         self.comparisons = tuple((subject, s) for s in (*[a for a in plan.algos if a != subject], *plan.references))

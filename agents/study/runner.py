@@ -22,7 +22,15 @@ from typing import Any
 
 from agents.records import candidates, read_records, remove_records
 from agents.study.files import atomic_write
-from agents.study.plan import DEFAULT_TRAIN_EVAL_EPISODES, Plan, PlanError, check_train_config, toml_dumps
+from agents.study.plan import (
+    DEFAULT_TRAIN_EVAL_EPISODES,
+    VARIANT_SEP,
+    Plan,
+    PlanError,
+    base_algo,
+    check_train_config,
+    toml_dumps,
+)
 from agents.study.report import write_report
 
 RAY_TRAIN_WORKERS = 1  # Ray actors per pz-train under --ray: one, so that trainings running at once can never
@@ -138,9 +146,9 @@ class Study:
     def train_task(self, run: TrainRun) -> Task:
         p = self.plan
         frames = p.frames[run.variant]
-        cmd = [sys.executable, "-m", "agents.train", "--algo", run.algo, "--scenario", run.variant,
+        cmd = [sys.executable, "-m", "agents.train", "--algo", base_algo(run.algo), "--scenario", run.variant,
                "--frames", str(frames), "--seed", str(run.seed), "--out", str(self.run_dir(run)), "--quiet", "--resume"]
-        config = self.train_config_path(p.families[run.variant])
+        config = self.train_config_path(p.families[run.variant], run.algo)
         if config is not None:
             cmd += ["--config", str(config)]
         if not p.family_defaults:
@@ -148,7 +156,7 @@ class Study:
         if self.ray is not None:
             cmd += ["--ray", self.ray, "--workers", str(RAY_TRAIN_WORKERS)]
         fam = p.families[run.variant]
-        own_eval = int(p.family_train_config(fam).get("eval_episodes", DEFAULT_TRAIN_EVAL_EPISODES))
+        own_eval = int(p.algo_train_config(fam, run.algo).get("eval_episodes", DEFAULT_TRAIN_EVAL_EPISODES))
         est = (p.cost.train_startup_s + frames / p.cost.frames_per_s(run.variant, fam)
                + own_eval * p.cost.episode(run.variant, fam))
 
@@ -173,7 +181,7 @@ class Study:
         tmp_files, cmds = [], []
         for i, (first, count) in enumerate(contiguous(p.eval_seeds)):
             tmp = self.tmp_dir / f"{system}__{'+'.join(variants)}__{i}.jsonl"
-            head = [str(checkpoint), "--algo", algo] if checkpoint is not None else ["--algo", algo]
+            head = [str(checkpoint), "--algo", base_algo(algo)] if checkpoint is not None else ["--algo", algo]
             cmds.append([sys.executable, "-m", "agents.evaluate", *head, "--scenario", *variants,
                          "--episodes", str(count), "--seed", str(first), "--out", str(tmp),
                          *(["--ray", self.ray] if self.ray is not None else [])])
@@ -257,10 +265,13 @@ class Study:
                 f"  start-up {a['train_startup_s']:g} CPU-s per pz-train (plus its own {a['train_own_eval_episodes']} "
                 f"evaluation episodes), {a['eval_startup_s']:g} per pz-eval call")
 
-    def train_config_path(self, family: str) -> Path | None:
+    def train_config_path(self, family: str, algo: str | None = None) -> Path | None:
         """The --config file of a family's pz-train runs: ``train_config.toml``, or
         ``train_config__<family>.toml`` where the plan has a ``[train_config.<family>]`` table; None
-        when the plan sets nothing."""
+        when the plan sets nothing. An algo variant ``ALGO+NAME`` has its own,
+        ``train_config__<family>__<NAME>.toml``."""
+        if algo is not None and (name := algo.partition(VARIANT_SEP)[2]):
+            return self.out / f"train_config__{family}__{name}.toml"
         if family in self.plan.train_config:
             return self.out / f"train_config__{family}.toml"
         return self.out / "train_config.toml" if self.plan.family_train_config(family) else None
@@ -281,20 +292,20 @@ class Study:
                                 f"{', '.join(repr(k) for k in differ)}; use another --out for a new study")
         elif self.out.exists() and any(self.out.iterdir()) and not resume:
             raise PlanError(f"{self.out} is not empty and holds no study: choose another --out")
-        configs = {f: self.train_config_path(f) for f in self.plan.plan_families}
+        configs = {(f, a): self.train_config_path(f, a) for f in self.plan.plan_families for a in self.plan.algos}
         import tempfile
 
         with tempfile.TemporaryDirectory() as tmp:  # checked before anything is written
-            for family, path in configs.items():
+            for (family, algo), path in configs.items():
                 if path is not None:
                     probe = Path(tmp) / path.name
-                    probe.write_text(toml_dumps(self.plan.family_train_config(family)))
-                    check_train_config(self.plan, probe, family)
+                    probe.write_text(toml_dumps(self.plan.algo_train_config(family, algo)))
+                    check_train_config(self.plan, probe, family, algo)
         self.out.mkdir(parents=True, exist_ok=True)
         atomic_write(marker, json.dumps(record, indent=2) + "\n")
-        for family, path in configs.items():
+        for (family, algo), path in configs.items():
             if path is not None:
-                atomic_write(path, toml_dumps(self.plan.family_train_config(family)))
+                atomic_write(path, toml_dumps(self.plan.algo_train_config(family, algo)))
         for d in (self.runs_dir, self.eval_dir, self.logs_dir, self.tmp_dir):
             d.mkdir(parents=True, exist_ok=True)
 
