@@ -1,290 +1,74 @@
-"""The libsumo kernel: the one module that calls SUMO.
+"""The libsumo kernel: the one class that calls SUMO.
 
 :class:`Kernel` drives one SUMO simulation through libsumo: start/load, stepping, the typed
 :data:`Command` s that faults send, the residual and absolute CAV commands, light timing, collisions,
 emissions and the per-step :class:`Snapshot` of numpy arrays that everything else (observations,
 rewards, faults, metrics) is computed from. Where it runs (this process or a worker) is
 :mod:`mixedautonomy_env.simulation`'s business.
+
+Its parts, each in a module of its own and importable from here as well: the commands and the step
+request (:mod:`mixedautonomy_env.commands`), the snapshot and network types with the reads that build a
+snapshot (:mod:`mixedautonomy_env.snapshot`), and the IDM, the safety envelope and the residual command
+(:mod:`mixedautonomy_env.car_following`). The reads and the residual command are mixins of
+:class:`Kernel`: they call libsumo only through its handle.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, field
-from itertools import compress
-from typing import Any, NamedTuple
+from typing import Any
 from xml.etree import ElementTree
 
 import numpy as np
 
+from mixedautonomy_env.car_following import _EPS as _EPS  # private, still importable here
+from mixedautonomy_env.car_following import (
+    ENVELOPE_MARGIN,
+    IDM_STEPPING,
+    CarFollowing,
+    ResidualCommands,
+    idm_speed,
+    safe_speed,
+)
+from mixedautonomy_env.commands import (
+    AddVehicle,
+    BrakeTo,
+    CloseLane,
+    Command,
+    HoldSignal,
+    OpenLane,
+    ResumeVehicle,
+    SetSpeed,
+    SetSpeedMode,
+    StepRequest,
+    StopVehicle,
+)
+from mixedautonomy_env.snapshot import (
+    LOOKAHEAD,
+    QUEUE_GAP,
+    Collision,
+    LaneInfo,
+    NetworkInfo,
+    Snapshot,
+    SnapshotReads,
+)
+from mixedautonomy_env.snapshot import _scatter as _scatter  # private, still importable here
+
+__all__ = [
+    "ENVELOPE_MARGIN", "IDM_STEPPING", "LOOKAHEAD", "QUEUE_GAP", "AddVehicle", "BrakeTo", "CarFollowing", "CloseLane",
+    "Collision", "Command", "HoldSignal", "Kernel", "LaneInfo", "NetworkInfo", "OpenLane", "ResidualCommands",
+    "ResumeVehicle", "SetSpeed", "SetSpeedMode", "Snapshot", "SnapshotReads", "StepRequest", "StopVehicle",
+    "idm_speed", "safe_speed", "write_edge_data_request",
+]
+
 logger = logging.getLogger(__name__)
 
-LOOKAHEAD = 200.0  # m, how far ahead/behind leaders and followers are searched
-QUEUE_GAP = 15.0  # m between the fronts of two slow vehicles of one queue (a car, its gap and slack)
 
-
-@dataclass(frozen=True)
-class LaneInfo:
-    """Static data of one lane (internal junction lanes included)."""
-
-    edge: str
-    index: int
-    length: float  # m
-    max_speed: float  # m/s
-    edge_lanes: int
-    links: tuple[tuple[str, str], ...]  # (next lane, internal lane leading there or "")
-
-
-@dataclass(frozen=True)
-class NetworkInfo:
-    """Static data read from the loaded network once per simulation start."""
-
-    lanes: dict[str, LaneInfo]
-    edges: tuple[str, ...]  # non-internal edges in SUMO's order
-    lights: tuple[str, ...]
-    light_links: dict[str, tuple[tuple[str, str], ...]]  # light -> (incoming lane, outgoing lane) per link
-    light_states: dict[str, str]  # light -> its programme's current state at load
-
-
-@dataclass(frozen=True)
-class Collision:
-    """One collision reported by SUMO (junction collisions included)."""
-
-    time: float  # s
-    collider: str
-    victim: str
-    kind: str  # SUMO's collision type: "collision", "frontal", "junction", ...
-    lane: str
-    pos: float  # m along the lane
-
-
-class CarFollowing(NamedTuple):
-    """One vehicle type's IDM parameters (SUMO's vType attribute in brackets), for residual commands."""
-
-    accel: float  # m/s^2, maximum acceleration [accel]
-    decel: float  # m/s^2, comfortable deceleration [decel]
-    emergency_decel: float  # m/s^2 [emergencyDecel]
-    tau: float  # s, desired time headway [tau]
-    min_gap: float  # m, standstill gap [minGap]
-    delta: float = 4.0  # acceleration exponent [delta]
-
-
-ENVELOPE_MARGIN = 0.5  # m, kept beyond minGap by the residual safety envelope (SUMO counts a gap below
-# minGap as a collision)
-IDM_STEPPING = 0.25  # s, SUMO's default idmStepping: its IDM integrates one step in round(dt / 0.25) parts
-_EPS = 1e-3  # SUMO's NUMERICAL_EPS
-
-
-def idm_speed(cf: CarFollowing, v: float, v0: float, dt: float, gap: float = math.inf,
-              v_lead: float = 0.0) -> float:
-    """SUMO's IDM speed after one step of ``dt`` s (MSCFModel_IDM::_v and finalizeSpeed), in m/s.
-
-    ``v`` own speed, ``v0`` desired speed (the lane's allowed speed for the vehicle), ``gap`` the
-    bumper-to-bumper gap to the leader (m) and ``v_lead`` its speed; ``gap`` = inf is the free road.
-    a = accel * (1 - (v/v0)^delta - (s*/s)^2), s* = minGap + max(0, v*tau + v*(v - v_lead) /
-    (2*sqrt(accel*decel))), integrated in round(dt / IDM_STEPPING) Euler parts (at least 1) as SUMO
-    does, the gap shrinking by the closing distance of each part; braking is bounded by
-    ``emergency_decel`` as in SUMO. Junctions, lights and lane ends, which SUMO's own IDM also sees,
-    are not modelled.
-    """
-    if gap == math.inf:  # SUMO's freeSpeed: 1e6 m to a "leader" at the desired speed, no minGap
-        gap, v_lead, s0 = 1e6, v0, 0.0
-    else:
-        s0 = cf.min_gap
-    steps = max(1, int(dt / IDM_STEPPING + 0.5))
-    h, two_sqrt_ab, v0 = dt / steps, 2.0 * math.sqrt(cf.accel * cf.decel), max(_EPS, v0)
-    speed = v
-    for _ in range(steps):
-        s = max(0.0, speed * cf.tau + speed * (speed - v_lead) / two_sqrt_ab) + s0
-        gap = max(_EPS, gap)
-        speed = max(0.0, speed + cf.accel * (1.0 - (speed / v0) ** cf.delta - (s * s) / (gap * gap)) * h)
-        gap -= max(0.0, (speed - v_lead) * h)
-    return max(speed, v - cf.emergency_decel * dt, 0.0)
-
-
-def safe_speed(gap: float, v_lead: float, decel: float, lead_decel: float, dt: float,
-               margin: float = ENVELOPE_MARGIN) -> float:
-    """The residual safety envelope: the largest next speed (m/s) from which a vehicle can still stop
-    behind its leader if the leader brakes at ``lead_decel`` from now on (a Gipps/Krauss safe speed).
-
-    ``gap`` (m) is the gap beyond the follower's minGap (what ``vehicle.getLeader`` gives), ``v_lead``
-    the leader's speed (m/s), ``decel`` the follower's braking (m/s^2), ``dt`` the step (s). The
-    follower drives one step at the returned speed v (reaction), then brakes at ``decel``: it covers at
-    most v*dt + v^2 / (2*decel); the leader, braking in Euler steps, covers at least
-    max(v_lead - lead_decel*dt, 0)^2 / (2*lead_decel). Requiring both to leave ``margin`` m:
-
-        v = -decel*dt + sqrt((decel*dt)^2 + 2*decel*(gap - margin + max(v_lead - lead_decel*dt, 0)^2
-            / (2*lead_decel)))
-
-    and 0 where the bracket is negative. With ``lead_decel`` >= ``decel`` the gap only shrinks until
-    the follower stops, so the end positions bound it all the way.
-    """
-    room = gap - margin + max(v_lead - lead_decel * dt, 0.0) ** 2 / (2.0 * lead_decel)
-    if room <= 0.0:
-        return 0.0
-    bt = decel * dt
-    return -bt + math.sqrt(bt * bt + 2.0 * decel * room)
-
-
-@dataclass(frozen=True)
-class SetSpeed:
-    """Hold a vehicle at ``speed`` m/s (SUMO's setSpeed); a negative speed hands it back to its
-    car-following model."""
-
-    vehicle: str
-    speed: float
-
-
-@dataclass(frozen=True)
-class BrakeTo:
-    """Brake a vehicle linearly to ``speed`` m/s over ``duration`` s (SUMO's slowDown)."""
-
-    vehicle: str
-    speed: float
-    duration: float
-
-
-@dataclass(frozen=True)
-class SetSpeedMode:
-    """Set a vehicle's SUMO speed mode (bit field: safe speed 1, max accel 2, max decel 4, ...)."""
-
-    vehicle: str
-    mode: int
-
-
-@dataclass(frozen=True)
-class HoldSignal:
-    """Show ``state`` on a light until its programme is set again (SUMO's setRedYellowGreenState)."""
-
-    light: str
-    state: str
-
-
-@dataclass(frozen=True)
-class AddVehicle:
-    """Insert a vehicle now on ``route`` (SUMO's vehicle.add with departLane ``lane``, speed m/s)."""
-
-    vehicle: str
-    route: str
-    vtype: str
-    lane: str
-    speed: float
-
-
-@dataclass(frozen=True)
-class StopVehicle:
-    """Stop a vehicle as SUMO models a breakdown: a stop on its lane, ``distance`` m ahead (where it
-    comes to rest braking at the fault's deceleration; see :meth:`Kernel.stop_distance`), lasting at
-    most ``duration`` s once reached. A stopped vehicle is an obstacle SUMO's lane changers avoid, and it
-    is never teleported."""
-
-    vehicle: str
-    distance: float
-    duration: float
-
-
-@dataclass(frozen=True)
-class ResumeVehicle:
-    """End a :class:`StopVehicle`: resume the vehicle if it stands at the stop, else drop the stop."""
-
-    vehicle: str
-
-
-@dataclass(frozen=True)
-class CloseLane:
-    """Close a lane to traffic (SUMO lane permissions: no passenger vehicles, the class of every
-    vehicle here): lane changers leave it, no vehicle enters it, a vehicle on it at its end waits."""
-
-    lane: str
-
-
-@dataclass(frozen=True)
-class OpenLane:
-    """Open a lane closed by :class:`CloseLane` again (every vehicle class allowed, the networks' own
-    permissions)."""
-
-    lane: str
-
-
-Command = (SetSpeed | BrakeTo | SetSpeedMode | HoldSignal | AddVehicle | StopVehicle | ResumeVehicle | CloseLane
-           | OpenLane)
-
-
-@dataclass
-class StepRequest:
-    """What to do in one env step: commands first, then ``substeps`` SUMO steps.
-
-    ``accel`` (m/s^2) is applied at every substep to each named vehicle as Flow does:
-    v_next = max(v + a*dt, 0) through ``slowDown`` for one step. ``light_states`` are set once at
-    the start; ``light_programs`` hand a light back to its own programme; ``light_extend`` makes the
-    current phase of a light last at least that many s more, ``light_end`` ends it now (SUMO's
-    ``setPhaseDuration``: the programme's next phase follows). ``commands`` are the fault injectors'
-    :data:`Command` s, applied once before the substeps, e.g. ``SetSpeed("human_main.3", 0.0)``. With
-    ``noise_sigma`` > 0 every vehicle's speed after each substep moves by N(0, sigma) * dt, i.e. its
-    applied acceleration gets Gaussian noise (from the kernel's generator, seeded at start).
-
-    ``residual`` (m/s^2) is added at every substep on top of the vehicle's own IDM car following,
-    within a safety envelope behind its leader (see :func:`idm_speed`, :func:`safe_speed` and
-    ``Kernel._residual_speed``); a vehicle left out gets no command and SUMO drives it. While a vehicle
-    has a residual its speed mode has the safe-speed bit cleared (except near junctions with foes and
-    where SUMO's own speed is lower), and it gets its configured mode back at the first step without
-    one. Name a vehicle in ``accel`` or ``residual``, not both.
-    """
-
-    accel: dict[str, float] = field(default_factory=dict)
-    residual: dict[str, float] = field(default_factory=dict)
-    light_states: dict[str, str] = field(default_factory=dict)
-    light_programs: dict[str, str] = field(default_factory=dict)
-    light_extend: dict[str, float] = field(default_factory=dict)
-    light_end: tuple[str, ...] = ()
-    commands: list[Command] = field(default_factory=list)
-    noise_sigma: float = 0.0  # m/s^2, Gaussian noise on every vehicle's applied acceleration
-    substeps: int = 1
-    lean: bool = False  # return a snapshot with only time, vehicle ids/speeds and the event lists
-
-
-@dataclass
-class Snapshot:
-    """The state after one env step (or after reset), as plain arrays.
-
-    Vehicle arrays follow ``ids`` (SUMO's order). CAV arrays follow ``cav_ids`` (departure order).
-    Gaps are bumper to bumper (m), ``inf`` where there is no leader/follower within LOOKAHEAD.
-    Departures, arrivals and collisions are gathered over all of the step's substeps.
-    """
-
-    time: float  # s
-    ids: tuple[str, ...]
-    speed: np.ndarray  # m/s
-    cav_ids: tuple[str, ...]
-    cav_speed: np.ndarray
-    cav_lane: tuple[str, ...]
-    cav_lane_pos: np.ndarray  # m
-    cav_leader: tuple[str, ...]  # "" if none
-    cav_leader_speed: np.ndarray
-    cav_leader_gap: np.ndarray
-    cav_follower: tuple[str, ...]
-    cav_follower_speed: np.ndarray
-    cav_follower_gap: np.ndarray
-    light_state: tuple[str, ...]  # current signal strings, in NetworkInfo.lights order
-    approach_halting: np.ndarray  # [lights, 4] halting vehicles per approach edge
-    approach_speed: np.ndarray  # [lights, 4] mean speed per approach edge, m/s
-    departed: tuple[str, ...]
-    arrived: tuple[str, ...]
-    collisions: tuple[Collision, ...]
-    pending: int  # vehicles loaded but not yet inserted (insertion backlog)
-    slow_ids: tuple[str, ...] = ()  # vehicles below the kernel's slow_speed
-    slow_lanes: tuple[str, ...] = ()  # their lanes
-    removed: tuple[str, ...] = ()  # vehicles taken out after a crash (not counted as arrived)
-    # per slow vehicle, waiting at a red light by its own signal (the kernel's queue_wait; () otherwise)
-    slow_held: tuple[bool, ...] = ()
-
-
-class Kernel:
+class Kernel(SnapshotReads, ResidualCommands):
     """One libsumo simulation. Only this class calls libsumo."""
 
     def __init__(self) -> None:
@@ -527,132 +311,6 @@ class Kernel:
             speed[k], arrivals[k], count[k] = mean, len(snap.arrived), len(snap.speed)
         return first.departed, speed, arrivals, count
 
-    def _lean_snapshot(self, departed, arrived, collisions, removed) -> Snapshot:
-        """A snapshot with the vehicles' ids and speeds and the step's events; no CAV, light or slow
-        vehicle data (empty arrays)."""
-        ids = self._ids()
-        speed = np.fromiter(map(self._speed, ids), float, len(ids))
-        if self._cavs:
-            present = set(ids)
-            for vid in [v for v in self._cavs if v not in present]:
-                del self._cavs[vid]
-        e, n_tl = np.empty(0), len(self.info.lights) if self.info else 0
-        return Snapshot(self._k.simulation.getTime(), ids, speed, (), e, (), e, (), e, e, (), e, e, ("",) * n_tl,
-                        np.zeros((n_tl, 4)), np.zeros((n_tl, 4)), departed, arrived, collisions, 0, (), (), removed)
-
-    def _release(self, residual: dict[str, float]) -> None:
-        """Give the vehicles commanded last step but not in ``residual`` their configured speed mode."""
-        for vid in [v for v in self._commanded if v not in residual]:
-            if vid in self._uncapped:
-                self._k.vehicle.setSpeedMode(vid, self._commanded[vid][1])
-            self._forget(vid)
-
-    def _forget(self, vid: str) -> None:
-        """Drop a vehicle from the residual bookkeeping (no more commands; gone, crashed or released)."""
-        self._commanded.pop(vid, None)
-        self._uncapped.discard(vid)
-        self._predicted.pop(vid, None)
-
-    def _command(self, residual: dict[str, float]) -> dict[str, tuple[float, CarFollowing, int]]:
-        """vehicle -> (residual, IDM parameters, configured speed mode) for this step's commands."""
-        out = {}
-        for vid, a in residual.items():
-            if vid in self._crashed:
-                continue
-            if vid not in self._commanded:
-                vtype = self._k.vehicle.getTypeID(vid)
-                self._commanded[vid] = (self._car_following_of(vtype), self._modes.get(vtype, (31, 1621))[0])
-            out[vid] = (a, *self._commanded[vid])
-        return out
-
-    def _car_following_of(self, vtype: str) -> CarFollowing:
-        if vtype not in self._car_following:  # not given at start: read from SUMO (delta: SUMO's default)
-            t = self._k.vehicletype
-            self._car_following[vtype] = CarFollowing(t.getAccel(vtype), t.getDecel(vtype), t.getEmergencyDecel(vtype),
-                                                      t.getTau(vtype), t.getMinGap(vtype))
-        return self._car_following[vtype]
-
-    def _residual_speed(self, vid: str, a_res: float, cf: CarFollowing, mode: int) -> float | None:
-        """The speed (m/s) to command for one substep: clip(v_idm + a_res*dt, 0, v_max), with v_idm the
-        IDM speed (:func:`idm_speed`) and v_max = min(allowed speed, max(envelope, v_idm)), the envelope
-        being :func:`safe_speed` behind the leader within LOOKAHEAD, which is assumed to brake at
-        max(own decel, its decel): it bounds what a residual adds, never IDM itself (IDM following a
-        braking leader can be below it, and SUMO drives it so without a command).
-
-        The vehicle's safe-speed bit (1) is cleared, so that SUMO does not cap the command at its IDM
-        speed, except where SUMO knows of more than the leader: there it keeps its configured mode and
-        SUMO caps the command at its own safe speed, junction rules included, so a residual can only
-        slow it down (a positive one gets no command, None: SUMO drives as without one, since its cap
-        would drop the emergency-braking bound of its own speed). That is where
-
-        * SUMO's own speed for the last substep (``getSpeedWithoutTraCI``) was below this IDM's for it
-          (junction yielding, lane ends, stops), or
-        * it is within its braking reach v^2 / (2*decel) + v*(tau + dt) + minGap m of a junction with
-          foe lanes (crossings, merges, zipper lane drops, lights), or inside one: SUMO applies the
-          right-of-way and red-light bits only through the safe-speed cap. Always if the configured
-          mode regards right of way (8) or red lights (16); if it regards neither but foes inside the
-          junction (32 not set: Flow's figure eight, mode 1) only while a foe lane there is occupied.
-        """
-        v, v0, dt = self._speed(vid), self._allowed(vid), self._dt
-        lead, gap = self._leader(vid, LOOKAHEAD)
-        if lead:
-            v_lead = self._speed(lead)
-            v_next = idm_speed(cf, v, v0, dt, gap + cf.min_gap, v_lead)
-            v_max = min(v0, max(safe_speed(gap, v_lead, cf.decel, max(cf.decel, self._decel(lead)), dt), v_next))
-        else:
-            v_next, v_max = idm_speed(cf, v, v0, dt), v0
-        v_cmd = min(max(v_next + a_res * dt, 0.0), v_max)
-        # SUMO's own speed (at most the command's) below what this IDM and the command gave: SUMO knew more
-        capped = self._without_traci(vid) < self._predicted.get(vid, math.inf) - 1e-4
-        if not capped:
-            lane = self._lane_id(vid)
-            conflict = self._conflicts.get(lane)
-            if conflict is None:
-                conflict = self._conflicts[lane] = self._conflict_ahead(lane)
-            ahead, foes = conflict
-            capped = ahead < math.inf and (self.info.lanes[lane].length - self._lane_pos(vid) + ahead
-                                           < v * v / (2.0 * cf.decel) + v * (cf.tau + dt) + cf.min_gap)
-            if capped and not mode & 24:  # neither right of way nor red lights: only foes inside the junction
-                capped = not mode & 32 and any(map(self._lane_count, foes))
-        if capped == (vid in self._uncapped):
-            if capped:
-                self._uncapped.discard(vid)
-                self._k.vehicle.setSpeedMode(vid, mode)
-            else:
-                self._uncapped.add(vid)
-                self._k.vehicle.setSpeedMode(vid, mode & ~1)
-        if capped and a_res > 0.0:
-            self._predicted[vid] = v_next
-            return None
-        self._predicted[vid] = min(v_next, v_cmd)
-        return v_cmd
-
-    def _conflict_ahead(self, lane: str) -> tuple[float, tuple[str, ...]]:
-        """The nearest junction lane with foes along any continuation of ``lane``: m from the end of
-        ``lane`` to it (-inf if ``lane`` is one, inf if there is none within LOOKAHEAD) and its foe lanes."""
-        lanes = self.info.lanes
-
-        def foes_of(x: str) -> tuple[str, ...]:
-            if x not in self._foes:
-                self._foes[x] = tuple(self._k.lane.getInternalFoes(x)) if x.startswith(":") else ()
-            return self._foes[x]
-
-        if foes_of(lane):
-            return -math.inf, foes_of(lane)
-        best, reached, todo = (math.inf, ()), {lane: 0.0}, [lane]
-        while todo:
-            cur = todo.pop()
-            for nxt, via in lanes[cur].links:
-                node = via or nxt
-                if foes_of(node):
-                    best = min(best, (reached[cur], foes_of(node)))
-                    continue
-                d = reached[cur] + lanes[node].length
-                if d < min(best[0], LOOKAHEAD, reached.get(node, math.inf)):
-                    reached[node] = d
-                    todo.append(node)
-        return best
-
     def _on_crash(self, vids: tuple[str, ...], now: float) -> None:
         """Stop the vehicles of a collision where they are (SUMO's own collision stop does not hold a
         vehicle whose speed a command or a fault sets, e.g. an aggressive driver)."""
@@ -759,96 +417,6 @@ class Kernel:
             if vtype == "cav":
                 self._cavs[vid] = None
 
-    def _snapshot(self, departed, arrived, collisions, removed=()) -> Snapshot:
-        """The full snapshot after a step. Each vehicle's speed is read once (the CAVs', leaders' and
-        followers' speeds come from the same read), and per-vehicle Python work is kept to the CAVs
-        and the slow vehicles."""
-        ids = self._ids()
-        speeds = list(map(self._speed, ids))
-        speed = np.array(speeds, dtype=float)
-        cav_ids: tuple[str, ...] = ()
-        lanes: list[str] = []
-        leaders: list[str] = []
-        followers: list[str] = []
-        c_speed, c_pos, l_speed, l_gap, f_speed, f_gap = [], [], [], [], [], []
-        if self._cavs:
-            row = dict(zip(ids, range(len(ids))))
-            for vid in [v for v in self._cavs if v not in row]:
-                del self._cavs[vid]
-            cav_ids = tuple(self._cavs)
-            lane_pos, lane_id, leader, follower = self._lane_pos, self._lane_id, self._leader, self._follower
-            gaps, speed_of = self._gaps, self._speed
-
-            def neighbour(other: str, gap: float, behind: str, ids_out: list, speed_out: list,
-                          gap_out: list) -> None:
-                """Record a leader/follower ``other`` (or none) with its speed and its bumper gap
-                (SUMO's gap plus the minGap of ``behind``, the vehicle behind in the pair)."""
-                ids_out.append(other)
-                if not other:
-                    speed_out.append(0.0)
-                    gap_out.append(math.inf)
-                    return
-                i = row.get(other)
-                speed_out.append(speeds[i] if i is not None else speed_of(other))
-                own = gaps.get(behind)
-                gap_out.append(gap + (own if own is not None else self._min_gap_of(behind)))
-
-            for vid in cav_ids:
-                c_speed.append(speeds[row[vid]])
-                c_pos.append(lane_pos(vid))
-                lanes.append(lane_id(vid))
-                lead, gap = leader(vid, LOOKAHEAD)
-                neighbour(lead, gap, vid, leaders, l_speed, l_gap)
-                fol, gap = follower(vid, LOOKAHEAD)
-                neighbour(fol, gap, fol, followers, f_speed, f_gap)
-        lights = self.info.lights if self.info else ()
-        states = tuple(map(self._tl_state, lights))
-        edges = self._approach_edges
-        halt = np.array(list(map(self._e_halting, edges)), dtype=float)
-        aspeed = np.array(list(map(self._e_speed, edges)), dtype=float)
-        if self._approach_rows is not None:  # a light with fewer than 4 approaches: zeros for the missing ones
-            halt, aspeed = _scatter(halt, self._approach_rows, 4 * len(lights)), \
-                _scatter(aspeed, self._approach_rows, 4 * len(lights))
-        halt, aspeed = halt.reshape(len(lights), 4), aspeed.reshape(len(lights), 4)
-        slow_ids = tuple(compress(ids, (speed < self._slow_speed).tolist()))
-        slow_lanes = tuple(map(self._lane_id, slow_ids))
-        return Snapshot(
-            self._time(), ids, speed, cav_ids, np.array(c_speed, dtype=float), tuple(lanes),
-            np.array(c_pos, dtype=float), tuple(leaders), np.array(l_speed, dtype=float),
-            np.array(l_gap, dtype=float), tuple(followers), np.array(f_speed, dtype=float),
-            np.array(f_gap, dtype=float), states, halt, aspeed, departed, arrived, collisions,
-            max(self._expected() - len(ids), 0), slow_ids, slow_lanes, removed,
-            self._queue_held(slow_ids, slow_lanes) if self._queue_wait and slow_ids else (),
-        )
-
-    def _queue_held(self, slow_ids: tuple[str, ...], slow_lanes: tuple[str, ...]) -> tuple[bool, ...]:
-        """Per slow vehicle, whether it waits at a red light by its own signal: the next signal on its
-        route lies on its lane (within 1 m past the lane's end) and shows red or yellow, or it queues
-        behind such a vehicle on its lane (each gap between them below :data:`QUEUE_GAP`)."""
-        veh, lanes = self._k.vehicle, self.info.lanes
-        by_lane: dict[str, list[tuple[float, int]]] = {}
-        for i, (vid, lane) in enumerate(zip(slow_ids, slow_lanes)):
-            by_lane.setdefault(lane, []).append((self._lane_pos(vid), i))
-        held = [False] * len(slow_ids)
-        for lane, queue in by_lane.items():
-            info = lanes.get(lane)
-            ahead_pos, ahead_held = math.inf, False
-            for pos, i in sorted(queue, reverse=True):  # the front of the lane first
-                if ahead_held and ahead_pos - pos < QUEUE_GAP:
-                    held[i] = True
-                elif ahead_pos == math.inf and info is not None and not lane.startswith(":"):
-                    nxt = veh.getNextTLS(slow_ids[i])
-                    held[i] = bool(nxt) and nxt[0][2] <= info.length - pos + 1.0 and nxt[0][3] in "rRyYu"
-                ahead_pos, ahead_held = pos, held[i]
-        return tuple(held)
-
-    def _min_gap_of(self, vid: str) -> float:
-        """A vehicle's minGap (m), read once per vehicle and episode (it never changes)."""
-        gap = self._gaps.get(vid)
-        if gap is None:
-            gap = self._gaps[vid] = self._min_gap(vid)
-        return gap
-
     # -- on-demand reads (state(), render(), fault targets) ---------------------------------
     def vehicles(self) -> dict[str, Any]:
         """Per-vehicle lane, lane position (m), speed (m/s) and type, in ``ids`` order."""
@@ -877,13 +445,6 @@ class Kernel:
     def call(self, domain: str, method: str, *args: Any) -> Any:
         """Run one libsumo function and return its result (used sparingly: one call each)."""
         return getattr(getattr(self._k, domain), method)(*args)
-
-
-def _scatter(values: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
-    """An array of ``n`` zeros with ``values`` at ``rows``."""
-    out = np.zeros(n)
-    out[rows] = values
-    return out
 
 
 def _option(args: list[str], name: str, default: str) -> str:

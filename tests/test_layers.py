@@ -45,9 +45,15 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return next((c for n in sorted(graph) if n not in state and (c := visit(n, [n]))), None)
 
 
+# config.py's own parts (it re-exports their names): with it, the bottom layer
+CONFIG_PARTS = {"mixedautonomy_env.config_networks", "mixedautonomy_env.config_tables"}
+
+
 def test_config_is_the_bottom_layer_and_there_is_no_import_cycle():
     graph = _imports()
-    assert graph["mixedautonomy_env.config"] == set(), "config.py must import nothing of the package"
+    for name in ("mixedautonomy_env.config", *sorted(CONFIG_PARTS)):
+        assert graph[name] <= CONFIG_PARTS, f"{name} must import nothing of the package but config's parts, " \
+            f"imports {sorted(graph[name] - CONFIG_PARTS)}"
     assert _cycle(graph) is None, f"import cycle: {' -> '.join(_cycle(graph))}"
 
 

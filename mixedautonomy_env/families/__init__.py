@@ -5,7 +5,7 @@ placement of the vehicles at reset, the centralized ``state()`` layout and size,
 signature (:class:`StateInputs`), its headline metric and its expert's rule - and exposes it as
 ``FAMILY`` (see :class:`Family`). The env and the
 other modules ask the family object instead of branching on its name. A new family is one new
-module here, one geometry dataclass in ``config.py`` and a TOML file in ``configs/families/``
+module here, one geometry dataclass in ``config_networks.py`` and a TOML file in ``configs/families/``
 (``sumo_files`` - your own ``.net.xml`` and route file - shows the optional hooks of :class:`Family`).
 """
 
