@@ -216,6 +216,13 @@ class AgentCriticValue(CriticValue):
         return value.reshape(*lead, value.shape[-1]) * self.std + self.mean
 
 
+def actor_network(actor) -> RecoveryActor:
+    """The :class:`RecoveryActor` network inside an actor from :func:`build_modules` (TorchRL's
+    ProbabilisticActor -> TensorDictModule(ActorParams) -> net; checkpoints store its weights under
+    the same path, ``module.0.module.net.``)."""
+    return actor.module[0].module.net
+
+
 def build_modules(cfg: ModelConfig, groups: tuple[str, ...], action_bounds: tuple[float, float],
                   init_spread: float | None = None, init_follow: float = 0.8, team_spread: float | None = None,
                   agent_values: bool = False):

@@ -16,7 +16,13 @@ from agents.checkpoint import actor_from_checkpoint, load_checkpoint, model_conf
 from agents.config import load_train_config  # noqa: E402
 from agents.evaluate import CheckpointPolicy, evaluate  # noqa: E402
 from agents.models import ModelConfig, RecoveryActor  # noqa: E402
-from agents.policy import ExportablePolicy, actions_from_tensors, build_modules, observations_to_tensors  # noqa: E402
+from agents.policy import (  # noqa: E402
+    ExportablePolicy,
+    actions_from_tensors,
+    actor_network,
+    build_modules,
+    observations_to_tensors,
+)
 from agents.train import Trainer  # noqa: E402
 from mixedautonomy_env.config import ConfigError  # noqa: E402
 
@@ -55,7 +61,7 @@ def test_fresh_policy_deterministic_actions_are_exactly_nominal(attention, light
     set_composite_lp_aggregate(True).set()  # as the trainer does (one joint log-probability)
     actor, _ = build_modules(ModelConfig(attention=attention, light_actions=light_actions), ("cav", "tl"),
                              (-3.0, 3.0), init_spread=0.3, init_follow=0.8)
-    net = actor.module[0].module.net
+    net = actor_network(actor)
     policy = ExportablePolicy(net, -3.0, 3.0)
     accel, lights = policy(*_obs(7, 9))
     assert accel.shape == (5, 7) and bool((accel == 0.0).all()), "residual exactly 0.0, not 1e-8"

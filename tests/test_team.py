@@ -83,11 +83,11 @@ def test_a_team_run_trains_starts_at_nominal_and_its_checkpoint_evaluates(tmp_pa
 def test_a_fresh_team_actor_is_nominal():
     """With a team spread the deterministic CAV action of a fresh actor is still exactly 0.0."""
     from agents.models import ModelConfig
-    from agents.policy import build_modules
+    from agents.policy import actor_network, build_modules
 
     actor, _ = build_modules(ModelConfig(dim=16, heads=2, ff_dim=16, hidden=16, team=True), ("cav",), (-3.0, 3.0),
                              init_spread=0.3, team_spread=1.5)
-    net = actor.module[0].module.net
+    net = actor_network(actor)
     assert float(net.team_scale()) == pytest.approx(0.5, abs=1e-3)
     loc, _, _ = net(torch.rand(2, 4, 9), torch.zeros(2, 0, 11))
     assert float(loc.abs().max()) == 0.0
