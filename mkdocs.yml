@@ -55,6 +55,7 @@ nav:
       - Your own fault kind: faults.md
       - Single-agent Gymnasium env: single_agent.md
       - Reading a rendered frame: rendering.md
+  - Architecture and contributing: contributing.md
   - Performance: performance.md
   - API reference:
       - mixedautonomy_env: api/mixedautonomy_env.md
