@@ -6,7 +6,6 @@ registered as ``mixedautonomy/<id>-v<VERSION>``; bump ``VERSION`` whenever behav
 
 from __future__ import annotations
 
-import difflib
 import os
 import re
 import tomllib
@@ -24,6 +23,7 @@ from mixedautonomy_env.config import (
     validate_scenario,
 )
 from mixedautonomy_env.faults import target_problem
+from mixedautonomy_env.faults.base import close_match
 from mixedautonomy_env.observations import observation_kinds
 from mixedautonomy_env.rewards import reward_kinds
 
@@ -163,10 +163,8 @@ def plugin_problem(cfg: ScenarioConfig) -> str | None:
               for agent in ("cav", "light")]
     for key, name, known in names:
         if name not in known:
-            close = difflib.get_close_matches(name, known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
             how = "rewards.register_reward" if key == "reward.kind" else "observations.register_observation"
-            return (f"{key} {name!r} is not registered{hint}. Registered: {', '.join(known)} "
+            return (f"{key} {name!r} is not registered{close_match(name, known)}. Registered: {', '.join(known)} "
                     f"(add your own with mixedautonomy_env.{how})")
     return None
 
