@@ -86,9 +86,10 @@ def summarise(rows: list[dict]) -> dict[str, list[dict]]:
     return out
 
 
-def table(summary: dict[str, list[dict]], command: str) -> str:
+def table(summary: dict[str, list[dict]], command: str, date: str | None = None) -> str:
+    """The markdown page of ``summary`` (:func:`summarise`), produced by ``command`` on ``date`` (today)."""
     lines = ["# Fundamental diagrams (suite v5)", "",
-             f"Generated {datetime.date.today()} by `{command}`. Outflow in veh/h over the whole episode, mean "
+             f"Generated {date or datetime.date.today()} by `{command}`. Outflow in veh/h over the whole episode, mean "
              "(sd) over paired seeds; fault-free = the episode's twin; none = the default faults and sensor "
              "noise, no recovery. Cost = 1 - none / fault-free.", ""]
     for sid, rows in summary.items():

@@ -86,25 +86,43 @@ def recovered_rows(plan, results) -> list[str]:
     return out
 
 
+def cost_rows(folder: Path) -> list[str]:
+    """Each training run's frames, CPU and wall minutes from the study's ``cost.json`` (none if absent)."""
+    cost = folder / "cost.json"
+    if not cost.is_file():
+        return []
+    tasks = [t for inv in json.loads(cost.read_text())["invocations"] for t in inv["tasks"] if t["kind"] == "train"]
+    out = ["| run | frames (decisions) | CPU min | wall min |", "|---|---|---|---|"]
+    out += [f"| {t['name'].removeprefix('train ')} | {t['frames']} | {t['cpu_s'] / 60:.1f} | {t['wall_s'] / 60:.1f} |"
+            for t in tasks]
+    return out
+
+
+def report(plan_name: str, folder: Path) -> str:
+    """The study's tables as markdown: the headline table, the recovered share, the CPU time and the
+    training runs' cost (what ``main`` prints)."""
+    plan = load_plan(plan_name)
+    results = load_results(plan, folder)
+    n = len(plan.eval_seeds)
+    frames = ", ".join(f"{v} {plan.frames[v]}" for v in plan.seen)
+    out = [f"Held-out evaluation seeds {plan.eval_seeds[0]}-{plan.eval_seeds[-1]} ({n}), training seeds "
+           f"{list(plan.train_seeds)}, frames per run: {frames}; paired by evaluation seed.", "", *rows(plan, results),
+           "", "Recovered share of the faults' delay (suite v5; seeds where no recovery lost under 1% of the twin's "
+           "vehicle-hours are left out):", "", *recovered_rows(plan, results)]
+    cost = folder / "cost.json"
+    if cost.is_file():
+        c = json.loads(cost.read_text())
+        out += ["", f"CPU time of the study (all subprocesses): {c.get('total_cpu_s', 0) / 3600:.2f} h, "
+                f"{c.get('total_wall_s', 0) / 60:.1f} min of wall time.", "", *cost_rows(folder)]
+    return "\n".join(out) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("out", type=Path, help="the pz-study output folder")
     parser.add_argument("--plan", default="learning")
     args = parser.parse_args()
-    plan = load_plan(args.plan)
-    results = load_results(plan, args.out)
-    n = len(plan.eval_seeds)
-    frames = ", ".join(f"{v} {plan.frames[v]}" for v in plan.seen)
-    print(f"Held-out evaluation seeds {plan.eval_seeds[0]}-{plan.eval_seeds[-1]} ({n}), training seeds "
-          f"{list(plan.train_seeds)}, frames per run: {frames}; paired by evaluation seed.\n")
-    print("\n".join(rows(plan, results)))
-    print("\nRecovered share of the faults' delay (suite v5; seeds where no recovery lost under 1% of the twin's "
-          "vehicle-hours are left out):\n")
-    print("\n".join(recovered_rows(plan, results)))
-    cost = args.out / "cost.json"
-    if cost.is_file():
-        c = json.loads(cost.read_text())
-        print(f"\nCPU time of the study (all subprocesses): {c.get('total_cpu_s', 0) / 3600:.2f} h")
+    print(report(args.plan, args.out), end="")
 
 
 if __name__ == "__main__":
