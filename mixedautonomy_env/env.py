@@ -449,6 +449,12 @@ class MixedAutonomyEnv(ParallelEnv):
                           if ids.index(tl) not in frozen)
         return states, programs
 
+    def arrival_curves(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The episode's and its fault-free twin's cumulative regular arrivals by env step, so far:
+        ``(twin, episode)`` int arrays of one length (vehicles; surge vehicles left out), whose gap
+        ``fault_delay_vh`` sums (``metrics.open_delay``). None on a closed network or without a twin."""
+        return self._metrics.arrival_curves()
+
     def _episode_summary(self) -> dict[str, float]:
         return self._metrics.summary(self._sim.episode_totals(), self._recovery.summary(),
                                      sum(i.detail == "start" for i in self._injectors.log))

@@ -148,6 +148,15 @@ class EpisodeMetrics:
         self._sum = self._sum_sq = 0.0
         self._gap_sum, self._gap_steps = 0.0, 0
 
+    def arrival_curves(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(twin, episode): the cumulative arrivals of the regular demand (surge vehicles left out) by
+        each env step so far - the curves whose gap :func:`open_delay` sums. None on a closed network
+        or without a twin."""
+        if self._closed or self._twin is None or self._twin.count is None:
+            return None
+        mine = np.cumsum(np.asarray(self._regular, np.int64))
+        return np.cumsum(self._twin.arrivals[:len(mine)], dtype=np.int64), mine
+
     def add(self, snap: Snapshot, reward: float, crashes: int, detections: int, under_control: bool,
             twin_gap: float | None = None) -> None:
         """One env step; ``twin_gap`` is max(twin - network mean speed, 0) in m/s (None: no twin)."""

@@ -93,6 +93,8 @@ def test_open_delay_of_a_stall_by_hand(make_env):
     assert m["fault_delay_vh"] == pytest.approx(sum(max(int(b), 0) for b in behind) * dt / 3600)
     assert m["fault_delay_vh"] > 0.05, "a 60-s stall on the one-lane highway holds traffic back"
     assert m["nominal_gain_vh"] == pytest.approx(sum(max(-int(b), 0) for b in behind) * dt / 3600)
+    twin_curve, curve = env.arrival_curves()  # the curves the delay is the area between
+    assert np.array_equal(twin_curve, np.cumsum(twin.arrivals)) and np.array_equal(curve, np.cumsum(arrivals))
 
 
 def test_closed_delay_of_a_stall_by_hand(make_env):
@@ -105,3 +107,4 @@ def test_closed_delay_of_a_stall_by_hand(make_env):
     assert m["fault_delay_vh"] == pytest.approx(max(twin_m - distance, 0) / twin_m * hours, rel=1e-9)
     assert m["fault_delay_vh"] > 0, "the ring stands behind a stall"
     assert m["twin_vehicle_hours"] == pytest.approx(hours)
+    assert env.arrival_curves() is None, "a closed network has no arrival curves"
