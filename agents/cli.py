@@ -58,6 +58,7 @@ def parse_eval_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--workers", type=int, default=1, help="local processes running episodes in parallel")
     parser.add_argument("--ray", metavar="ADDRESS", help="run the episodes as Ray tasks: 'auto' (a running "
                         "cluster, else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")

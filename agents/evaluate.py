@@ -22,7 +22,7 @@ import io
 import json
 import math
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -105,14 +105,16 @@ def episode_policy(env: ma.MixedAutonomyEnv, policy: CheckpointPolicy | None, ex
 
 def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Iterable[int], *,
              algo: str | None = None, noise: float = 0.01, render: Path | None = None,
-             device: str = "cpu", workers: int = 1, ray: str | None = None) -> list[dict]:
+             device: str = "cpu", workers: int = 1, ray: str | None = None,
+             progress: Callable[[int], None] | None = None) -> list[dict]:
     """Per-episode records of a checkpoint or ``.pt2`` program (or ``checkpoint=None``: the
     no-recovery reference, or the expert reference with ``algo="expert"``), in (scenario, seed) order.
 
     ``workers`` > 1 spreads the episodes over that many local processes, ``ray`` over a Ray cluster
     (see :mod:`mixedautonomy_env.scaleout`); the records are the same either way. ``render`` needs
     the episodes in this process (``workers=1``, no ``ray``); it animates the first scenario's first
-    episode with a recovery window (see :class:`RenderChoice`)."""
+    episode with a recovery window (see :class:`RenderChoice`). ``progress(n)`` is called as blocks of
+    ``n`` episodes finish (blocks of a few episodes, one with ``render``), e.g. to move a progress bar."""
     source = load_policy_source(checkpoint, algo) if checkpoint is not None else None
     scenarios, seeds = list(scenarios), list(seeds)
     for sid in scenarios:
@@ -125,7 +127,8 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
     base = {"source": source, "expert": algo == "expert", "noise": noise, "device": device,
             "checkpoint": str(checkpoint) if checkpoint else None}
     tasks = [{**base, "scenario": sid, "seeds": chunk, "render": render if i == 0 and j == 0 else None}
-             for i, sid in enumerate(scenarios) for j, chunk in enumerate(_chunks(seeds, workers, ray))]
+             for i, sid in enumerate(scenarios)
+             for j, chunk in enumerate(_chunks(seeds, workers, ray, whole=render is not None and i == 0))]
     out: dict[int, list[dict]] = {}
     for outcome in run_tasks(evaluate_task, tasks, workers=workers, ray=ray):
         if outcome.error is not None:
@@ -133,12 +136,20 @@ def evaluate(checkpoint: str | Path | None, scenarios: Iterable[str], seeds: Ite
             raise RuntimeError(f"evaluating {t['scenario']} seeds {t['seeds'][0]}-{t['seeds'][-1]} failed: "
                                f"{outcome.error}")
         out[outcome.index] = outcome.value
+        if progress is not None:
+            progress(len(outcome.value))
     return [r for i in range(len(tasks)) for r in out[i]]
 
 
-def _chunks(seeds: list[int], workers: int, ray: str | None) -> list[list[int]]:
-    """Consecutive blocks of seeds: one per episode on Ray, ``workers`` blocks locally."""
-    parts = len(seeds) if ray is not None else max(1, min(workers, len(seeds)))
+CHUNKS_PER_WORKER = 4  # local blocks per worker: progress every few episodes, one env start-up each (~0.02 s)
+
+
+def _chunks(seeds: list[int], workers: int, ray: str | None, whole: bool = False) -> list[list[int]]:
+    """Consecutive blocks of seeds: one per episode on Ray, about :data:`CHUNKS_PER_WORKER` per worker
+    locally; a single block if ``whole`` (a render picks its episode from one block's episodes)."""
+    if whole:
+        return [list(seeds)]
+    parts = len(seeds) if ray is not None else max(1, min(workers * CHUNKS_PER_WORKER, len(seeds)))
     return [c.tolist() for c in np.array_split(np.asarray(seeds, dtype=np.int64), parts) if len(c)]
 
 
@@ -296,16 +307,22 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def run_cli(args: argparse.Namespace) -> None:
-    """Evaluate as pz-eval's parsed arguments say; print the summary and where the files went."""
+    """Evaluate as pz-eval's parsed arguments say (a progress bar over episodes on stderr unless
+    ``--quiet``); print the summary and where the files went."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(args.scenario) * args.episodes, unit="episode", disable=args.quiet, dynamic_ncols=True)
     try:
         records = evaluate(None if args.algo in ("none", "expert") else args.checkpoint, args.scenario,
                            range(args.seed, args.seed + args.episodes),
                            algo=args.algo if args.algo in (*ALGOS, "expert") else None,
                            noise=args.noise, render=args.render, device=args.device, workers=args.workers,
-                           ray=args.ray)
+                           ray=args.ray, progress=bar.update)
     except (ConfigError, CheckpointError, ScaleOutError, ValueError) as exc:
         print(f"pz-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
+    finally:
+        bar.close()
     write_records(records, args.out)
     print(summary_table(records))
     print(f"records: {args.out}")

@@ -29,14 +29,16 @@ recorded in the database, its reason is printed to stderr; the raw detail is in 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from leaderboard import board, reasons, records, scoring, store
 from leaderboard.sandbox import SandboxUnavailableError
 from leaderboard.submission import SubmissionError, load_submission
-from leaderboard.suite import SPLITS, load_suite, read_test_seeds
+from leaderboard.suite import SPLITS, Suite, load_suite, read_test_seeds
 from mixedautonomy_env.config import ConfigError
 from mixedautonomy_env.scaleout import ScaleOutError
 
@@ -52,6 +54,22 @@ def _ray(p: argparse.ArgumentParser) -> None:
                    "else a local one) or HOST:PORT of a Ray head (pip install 'mixedautonomy[ray]')")
 
 
+def _quiet(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true", help="no progress bar (episodes scored, on stderr)")
+
+
+@contextlib.contextmanager
+def _bar(args: argparse.Namespace, episodes: int) -> Iterator[Callable[[int], None]]:
+    """A progress bar over ``episodes`` episodes (tqdm, on stderr; off with --quiet)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=episodes, unit="episode", disable=args.quiet, dynamic_ncols=True)
+    try:
+        yield bar.update
+    finally:
+        bar.close()
+
+
 def parser() -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="pz-leaderboard", description="The mixedautonomy leaderboard.")
     sub = top.add_subparsers(dest="command", required=True)
@@ -62,12 +80,14 @@ def parser() -> argparse.ArgumentParser:
     _ray(p)
     p.add_argument("--trusted", action="store_true",
                    help="run the policy without the sandbox (only for a submission you trust)")
+    _quiet(p)
     _common(p)
     p = sub.add_parser("baselines", help="score the references (no recovery, ppo, ppo-attn)")
     p.add_argument("--split", choices=SPLITS, default="dev")
     p.add_argument("--workers", type=int, default=1)
     _ray(p)
     p.add_argument("--only", nargs="+", default=())
+    _quiet(p)
     _common(p)
     p = sub.add_parser("show", help="print the ranked table")
     p.add_argument("--split", choices=SPLITS, default="dev")
@@ -113,12 +133,16 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
         if not args.submission.is_dir():  # a mistyped path: nothing recorded, no database created
             what = "a file, not a folder" if args.submission.exists() else "no such folder"
             raise SubmissionError(args.submission, [f"{what}; pass the folder that holds submission.toml"])
-        run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
-                            test_seeds=seeds, trusted=args.trusted, ray=args.ray)
+        with _bar(args, _episodes(suite, args.split, seeds)) as progress:
+            run = scoring.score(args.submission, suite=suite, split=args.split, db=args.db, workers=args.workers,
+                                test_seeds=seeds, trusted=args.trusted, ray=args.ray, progress=progress)
         failed += _report(args.db, run)
     elif args.command == "baselines":
-        runs = scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
-                                        test_seeds=seeds, only=tuple(args.only), ray=args.ray)
+        names = tuple(args.only) or tuple(suite.references)
+        with _bar(args, len(names) * _episodes(suite, args.split, seeds)) as progress:
+            runs = scoring.score_references(suite=suite, split=args.split, db=args.db, workers=args.workers,
+                                            test_seeds=seeds, only=tuple(args.only), ray=args.ray,
+                                            progress=progress)
         for run in runs.values():
             failed += _report(args.db, run)
     elif args.command == "show":
@@ -141,6 +165,11 @@ def _dispatch(args: argparse.Namespace) -> list[tuple[int, str]]:
         for path in board.render(conn, suite, tuple(args.splits), args.out):
             print(path)
     return failed
+
+
+def _episodes(suite: Suite, split: str, seeds: tuple[int, ...] | None) -> int:
+    """Episodes one run of the split scores: its scenarios x its seeds."""
+    return len(suite.scenarios(split)) * len(suite.seeds(split, seeds))
 
 
 def _report(db: Path, run_id: int) -> list[tuple[int, str]]:

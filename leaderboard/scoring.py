@@ -20,8 +20,10 @@ import multiprocessing
 import shutil
 import tarfile
 import tempfile
+import threading
 import time
 import traceback
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -157,7 +159,7 @@ def private_paths(db: str | Path, suite: Suite) -> list[Path]:
 
 def score(folder: str | Path | None, *, suite: Suite | None = None, split: str = "dev", db: str | Path,
           workers: int = 1, test_seeds: tuple[int, ...] | None = None, reference: str | None = None,
-          trusted: bool = False, ray: str | None = None) -> int:
+          trusted: bool = False, ray: str | None = None, progress: Callable[[int], None] | None = None) -> int:
     """Score a submission folder (or, with ``reference``, one of the suite's references); return the run id.
 
     ``workers`` > 1 scores the scenarios in that many local processes; ``ray`` (an address, see
@@ -167,6 +169,8 @@ def score(folder: str | Path | None, *, suite: Suite | None = None, split: str =
     The submission is copied (regular files only, within the size cap) and runs in the sandbox unless
     ``trusted``; :class:`leaderboard.sandbox.SandboxUnavailableError` (raised before anything is recorded)
     says when the sandbox cannot run here. Invalid submissions are recorded as failed runs.
+    ``progress(n)`` is called from a watching thread as ``n`` more of the run's episodes are recorded
+    (:func:`watch_episodes`), e.g. to move a progress bar.
     """
     suite = suite or load_suite()
     scenarios, seeds = suite.scenarios(split), suite.seeds(split, test_seeds)
@@ -192,10 +196,11 @@ def score(folder: str | Path | None, *, suite: Suite | None = None, split: str =
             shared = {"suite": suite.path, "db": str(db), "run_id": run_id, "seeds": list(seeds),
                       "submission": _payload(sub) if sub else None,
                       "jail": {"bwrap": box.bwrap, "mode": box.mode} if box else None}
-            if ray is not None:
-                results = _run_ray(shared, suite, scenarios, seeds, staged, conn, ray)
-            else:
-                results = score_tasks([{**shared, "scenario": sid} for sid in scenarios], workers)
+            with watch_episodes(db, run_id, progress):
+                if ray is not None:
+                    results = _run_ray(shared, suite, scenarios, seeds, staged, conn, ray)
+                else:
+                    results = score_tasks([{**shared, "scenario": sid} for sid in scenarios], workers)
             failed = [r["reason"] for r in results if r["status"] != "complete"]
             store.finish_run(conn, run_id, "failed" if failed else "complete", reasons.join(failed) or None)
         except BaseException as exc:
@@ -209,6 +214,41 @@ def score(folder: str | Path | None, *, suite: Suite | None = None, split: str =
     finally:
         shutil.rmtree(staging, ignore_errors=True)
         conn.close()
+
+
+@contextlib.contextmanager
+def watch_episodes(db: str | Path, run_id: int, progress: Callable[[int], None] | None,
+                   every_s: float = 0.5) -> Iterator[None]:
+    """While the block runs, call ``progress(n)`` from a thread (its own database connection) each
+    time ``n`` more episodes of ``run_id`` are recorded, by whichever process writes them; once more
+    at the end. Nothing happens with ``progress=None``."""
+    if progress is None:
+        yield
+        return
+    stop = threading.Event()
+
+    def loop() -> None:
+        conn, seen = store.connect(db), 0
+        try:
+            while True:
+                last = stop.is_set()
+                n = conn.execute("SELECT COUNT(*) FROM episodes WHERE run_id = ?", (run_id,)).fetchone()[0]
+                if n > seen:
+                    progress(n - seen)
+                    seen = n
+                if last:
+                    return
+                stop.wait(every_s)
+        finally:
+            conn.close()
+
+    thread = threading.Thread(target=loop, name="episode-progress", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 def _prepare(folder: str | Path | None, staging: Path, suite: Suite
@@ -355,10 +395,10 @@ def _unpack(archive: bytes, dest: Path) -> Path:
 
 def score_references(*, suite: Suite | None = None, split: str = "dev", db: str | Path, workers: int = 1,
                      test_seeds: tuple[int, ...] | None = None, only: tuple[str, ...] = (),
-                     ray: str | None = None) -> dict[str, int]:
+                     ray: str | None = None, progress: Callable[[int], None] | None = None) -> dict[str, int]:
     """Score the suite's references (the no-recovery reference and the frozen baselines). References
     are the suite's own code (the expert imports this project), so they run trusted: unsandboxed,
-    under the same limits."""
+    under the same limits. ``progress`` as in :func:`score`, over all of them."""
     suite = suite or load_suite()
     out = {}
     for name in only or tuple(suite.references):
@@ -366,5 +406,5 @@ def score_references(*, suite: Suite | None = None, split: str = "dev", db: str 
             raise ConfigError(f"no reference {name!r} in the suite; references: {', '.join(suite.references)}")
         folder = suite.reference_dir(name)
         out[name] = score(folder, suite=suite, split=split, db=db, workers=workers, test_seeds=test_seeds,
-                          reference=name, trusted=True, ray=ray)
+                          reference=name, trusted=True, ray=ray, progress=progress)
     return out

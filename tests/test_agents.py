@@ -64,7 +64,9 @@ def test_run_folder_holds_config_log_checkpoints_policy_and_eval(trained):
 
 def test_checkpoint_evaluates_on_other_variants_of_its_family(trained):
     ckpt = trained / "checkpoints" / "final.pt"
-    records = evaluate(ckpt, ["figure_eight_unseen", "figure_eight_2"], range(2), noise=0.01)
+    ticks: list[int] = []
+    records = evaluate(ckpt, ["figure_eight_unseen", "figure_eight_2"], range(2), noise=0.01, progress=ticks.append)
+    assert ticks == [1, 1, 1, 1], "pz-eval's bar moves as episodes finish, not once at the end"
     assert [(r["scenario"], r["seed"]) for r in records] == [
         ("figure_eight_unseen", 0), ("figure_eight_unseen", 1), ("figure_eight_2", 0), ("figure_eight_2", 1)]
     assert all(r["algo"] == load_checkpoint(ckpt)["algo"] for r in records)

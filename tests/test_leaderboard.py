@@ -77,8 +77,10 @@ def run_row(db: Path, run_id: int) -> tuple[str, str | None, int]:
 
 
 def test_valid_exported_and_python_submissions_score_and_rank(db, exported):
-    exp_run = scoring.score(exported, suite=SUITE, db=db, workers=2)
+    ticks: list[int] = []  # the progress callback, fed from episodes written by the worker processes
+    exp_run = scoring.score(exported, suite=SUITE, db=db, workers=2, progress=ticks.append)
     py_run = scoring.score(HEURISTIC, suite=SUITE, db=db)
+    assert sum(ticks) == 4 and all(t > 0 for t in ticks), ticks
     for run in (exp_run, py_run):
         status, reason, n = run_row(db, run)
         assert (status, reason, n) == ("complete", None, 4)
@@ -96,8 +98,10 @@ def test_valid_exported_and_python_submissions_score_and_rank(db, exported):
 
 
 def test_same_submission_twice_same_numbers(db):
-    a = scoring.score(HEURISTIC, suite=SUITE, db=db)
+    ticks: list[int] = []
+    a = scoring.score(HEURISTIC, suite=SUITE, db=db, progress=ticks.append)  # in this process
     b = scoring.score(HEURISTIC, suite=SUITE, db=db)
+    assert sum(ticks) == 4, ticks
     conn = store.connect(db)
     rows = [[(r["scenario"], r["seed"], r["composite"], r["mean_speed_kmh"], r["crashes"])
              for r in store.episodes(conn, run)] for run in (a, b)]

@@ -92,7 +92,9 @@ def test_pz_eval_on_ray_gives_the_local_records(cluster):
     args = (None, ["figure_eight_1", "grid_0"], range(10000, 10003))
     local = evaluate(*args, algo="expert")
     assert evaluate(*args, algo="expert", ray=cluster) == local
-    assert evaluate(*args, algo="expert", workers=2) == local
+    ticks: list[int] = []
+    assert evaluate(*args, algo="expert", workers=2, progress=ticks.append) == local  # in blocks of seeds
+    assert sum(ticks) == 6 and len(ticks) > 2, ticks
 
 
 def _episodes(db: Path, run_id: int) -> dict:
