@@ -10,6 +10,10 @@ from pathlib import Path
 
 from agents import ALGOS
 
+RUN_FILES = ("log.csv", "config.json", "checkpoints")  # what marks a folder as a pz-train run
+# what a run writes, removed by --overwrite (nothing else in the folder is touched)
+RUN_OUTPUTS = (*RUN_FILES, "validation.json", "curves.png", "eval.jsonl", "policy.pt2", "render.gif", "render.mp4")
+
 
 def parse_train_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="pz-train", description="Train the TS2RLA recovery controller.")
@@ -30,9 +34,17 @@ def parse_train_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint "
                         "(same --config, --frames and --seed; a finished run is not trained again)")
+    parser.add_argument("--overwrite", action="store_true", help="train afresh in an --out that holds a run, "
+                        "deleting that run's files (" + ", ".join(RUN_OUTPUTS) + "); other files stay")
     args = parser.parse_args(argv)
     if args.resume and args.out is None:
         parser.error("--resume needs --out: the run folder to continue")
+    if args.resume and args.overwrite:
+        parser.error("--resume continues the run in --out, --overwrite deletes it: give one of them")
+    held = [name for name in RUN_FILES if args.out is not None and (args.out / name).exists()]
+    if held and not (args.resume or args.overwrite):  # refused before anything is written: nothing is lost
+        parser.error(f"{args.out} already holds a run ({', '.join(held)}); pass --resume to continue it, "
+                     "--overwrite to replace it, or choose another --out")
     if args.frames is not None and args.frames <= 0:
         parser.error(f"--frames must be a positive number of env steps, got {args.frames}")
     if args.workers < 1:

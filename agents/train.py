@@ -25,6 +25,7 @@ import dataclasses
 import functools
 import json
 import logging
+import shutil
 import sys
 import time
 import warnings
@@ -43,7 +44,7 @@ from torchrl.objectives.value import GAE
 import mixedautonomy_env as ma
 from agents.advantages import agent_log_probs, agent_value_loss, clipped_surrogate, normalize_advantage, write_agent_gae
 from agents.checkpoint import CheckpointError, checkpoint_state, load_checkpoint, save_checkpoint
-from agents.cli import parse_train_args
+from agents.cli import RUN_FILES, RUN_OUTPUTS, parse_train_args
 from agents.config import TrainConfig, discounts, family_defaults, family_defaults_path, load_train_config
 from agents.policy import build_modules
 from agents.torchrl_env import SeededCollector, make_env
@@ -52,7 +53,6 @@ from mixedautonomy_env.config import ConfigError, config_to_dict
 from mixedautonomy_env.scaleout import ScaleOutError, connect
 
 logger = logging.getLogger(__name__)
-RUN_FILES = ("log.csv", "config.json", "checkpoints")  # what marks a folder as a pz-train run
 
 
 def resolve_device(name: str) -> torch.device:
@@ -567,6 +567,17 @@ def train_config_of(args: argparse.Namespace) -> TrainConfig:
     return cfg
 
 
+def _remove_run(out: Path) -> None:
+    """Delete the run files of ``out`` (``agents.cli.RUN_OUTPUTS``), nothing else (pz-train --overwrite)."""
+    for name in RUN_OUTPUTS:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+    logger.info("--overwrite: removed the run in %s", out)
+
+
 def train(args: argparse.Namespace) -> Path:
     """Train, export, evaluate; return the final checkpoint's path."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
@@ -582,10 +593,12 @@ def train(args: argparse.Namespace) -> Path:
         raise SystemExit(2) from exc
     out = args.out or Path("runs") / f"{args.scenario}__{args.algo}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     held = [name for name in RUN_FILES if (out / name).exists()]
-    if held and not args.resume:  # nothing already written is lost
+    if held and not (args.resume or getattr(args, "overwrite", False)):  # parse_train_args refuses this first
         print(f"pz-train: error: {out} already holds a run ({', '.join(held)}); pass --resume to continue it, "
-              "or choose another --out", file=sys.stderr)
+              "--overwrite to replace it, or choose another --out", file=sys.stderr)
         raise SystemExit(2)
+    if held and getattr(args, "overwrite", False):
+        _remove_run(out)
     torch.set_num_threads(1)
     try:
         trainer = Trainer(cfg, args.scenario, args.seed, out, args.workers, args.device, args.quiet, args.ray)

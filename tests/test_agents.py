@@ -182,6 +182,9 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, tiny_config, trained):
         main(["--algo", "ppo", "--scenario", "merge_0", "--out", str(held), "--frames", "10"])
     assert err.value.code == 2 and "already holds a run (log.csv); pass --resume" in capsys.readouterr().err
     assert (held / "log.csv").read_text() == "batch,frames\n1,10\n" and sorted(held.iterdir()) == [held / "log.csv"]
+    with pytest.raises(SystemExit) as err:
+        main(["--algo", "ppo", "--scenario", "merge_0", "--out", str(held), "--resume", "--overwrite"])
+    assert err.value.code == 2 and "give one of them" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="config for 'ppo-attn', not 'ppo'"):
         load_train_config("ppo", _write(tmp_path / "a.toml", 'algo = "ppo-attn"\n'))
     with pytest.raises(CheckpointError, match="does not exist"):
@@ -192,6 +195,19 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, tiny_config, trained):
     with pytest.raises(SystemExit) as err:
         eval_main([str(trained / "checkpoints" / "final.pt"), "--scenario", "grid_0", "--out", str(tmp_path / "e")])
     assert err.value.code == 2 and "cannot drive grid_0" in capsys.readouterr().err
+
+
+def test_overwrite_replaces_the_run_and_keeps_other_files(tmp_path):
+    held = tmp_path / "held"
+    (held / "checkpoints").mkdir(parents=True)
+    (held / "log.csv").write_text("batch,frames\n1,10\n7,70\n")
+    (held / "notes.txt").write_text("mine")
+    cfg = _write(tmp_path / "c.toml", "eval_episodes = 1\nframes_per_batch = 10\n")
+    main(["--algo", "ppo", "--scenario", "merge_0", "--out", str(held), "--frames", "10", "--overwrite", "--quiet",
+          "--config", str(cfg), "--no-family-defaults"])
+    rows = (held / "log.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].split(",")[0] == "1", rows  # a fresh one-batch log, not the old one's
+    assert (held / "notes.txt").read_text() == "mine" and (held / "checkpoints" / "final.pt").is_file()
 
 
 def _write(path: Path, text: str) -> Path:
