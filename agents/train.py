@@ -27,6 +27,7 @@ import json
 import logging
 import shutil
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -539,9 +540,29 @@ def explained_variance(values: torch.Tensor, targets: torch.Tensor) -> float:
 
 
 def _progress(total: int, quiet: bool):
+    """A progress bar over frames that also redraws once a second, so the clock moves while a batch is
+    collected (frames arrive a batch at a time; the ETA follows from the first one)."""
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="frame", disable=quiet, dynamic_ncols=True)
+    class Bar(tqdm):
+        def __init__(self, **kwargs) -> None:
+            super().__init__(**kwargs)
+            self._stop = threading.Event()
+            self._ticker = threading.Thread(target=self._tick, name="progress-clock", daemon=True)
+            if not self.disable:
+                self._ticker.start()
+
+        def _tick(self) -> None:
+            while not self._stop.wait(1.0):
+                self.refresh()
+
+        def close(self) -> None:
+            self._stop.set()
+            if self._ticker.is_alive():
+                self._ticker.join()
+            super().close()
+
+    return Bar(total=total, unit="frame", disable=quiet, dynamic_ncols=True)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
