@@ -183,7 +183,7 @@ class Study:
             tmp = self.tmp_dir / f"{system}__{'+'.join(variants)}__{i}.jsonl"
             head = [str(checkpoint), "--algo", base_algo(algo)] if checkpoint is not None else ["--algo", algo]
             cmds.append([sys.executable, "-m", "agents.evaluate", *head, "--scenario", *variants,
-                         "--episodes", str(count), "--seed", str(first), "--out", str(tmp),
+                         "--episodes", str(count), "--seed", str(first), "--out", str(tmp), "--quiet",
                          *(["--ray", self.ray] if self.ray is not None else [])])
             tmp_files.append(tmp)
         fam = p.families[variants[0]]
