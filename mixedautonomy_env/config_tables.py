@@ -245,7 +245,7 @@ class Detectors:
     throughput_fraction: float = 0.5
     reference_outflow: float = 0.0  # veh/h; 0 switches the throughput detector off
     throughput_after: float = 120.0  # s after the episode start
-    light_stuck_time: float = 70.0  # s; > control.max_green (60) + yellow (7 on the grid)
+    light_stuck_time: float = 70.0  # s; > control.max_green (60) + yellow (3 on the grid)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@
   x the fault-free ``reference_outflow`` (veh/h). Active while below; an event at each onset.
 * ``stuck_light``: a traffic light shows the same signal string for more than ``light_stuck_time``
   s, longer than any phase of its programme can last (netconvert's static programme on the grid:
-  38 s green, 7 s yellow; with ``control.light_action = "programme"`` agents may stretch a green to
+  42 s green, 3 s yellow; with ``control.light_action = "programme"`` agents may stretch a green to
   ``control.max_green`` = 60 s, hence 70 s). Only lights that run their programme are watched: a
   light held by the agents (``light_action = "switch"`` under agent control) may legitimately keep
   its state, so its clock restarts while it is held. Catches a ``signal_failure`` within one cycle
