@@ -174,5 +174,6 @@ def test_headroom_table_only_from_the_committed_gzipped_records(capsys):
     assert found is not None
     stamp = sorted(p.name for p in out.parent.iterdir())
     headroom.main(["--table-only", "--out", str(out)])
-    assert capsys.readouterr().out == (out.parent / "headroom_v5.md").read_text()
+    printed = capsys.readouterr().out  # the committed table is this under benchmarks/report.py's provenance line
+    assert printed.startswith("| scenario |") and (out.parent / "headroom_v5.md").read_text().endswith(printed)
     assert sorted(p.name for p in out.parent.iterdir()) == stamp
