@@ -12,14 +12,18 @@ the records alone in a few seconds, and ``tests/test_report.py`` checks that eve
 command writes - a table that a new run changed but whose page was not rewritten fails it.
 
 A new results table is a :class:`Table` in :data:`TABLES`; a rerun that rewrites the records updates
-its ``run`` and ``date``.
+its ``run`` and ``date``. A committed pz-study folder (:data:`STUDIES`) is rewritten by the study's
+own report (``pz-study --report``: its ``claims.md``/``.csv`` and ``tables/``) from its records;
+its plots are left to ``pz-study --report``.
 """
 
 from __future__ import annotations
 
 import argparse
 import re
+import shutil
 import sys
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,6 +101,44 @@ TABLES: tuple[Table, ...] = (
 )
 
 
+@dataclass(frozen=True)
+class StudyReport:
+    """A committed pz-study folder's text report: what ``pz-study --plan PLAN --out FOLDER --report``
+    writes from the folder's records (claims and tables; not the plots)."""
+
+    name: str
+    folder: str  # relative to the repository root
+    plan: str
+
+    def expected(self) -> dict[str, str]:
+        """{path within the folder: text} of the report the folder's records give (written in a copy)."""
+        from agents.study import load_plan
+        from agents.study.report import write_report
+
+        with tempfile.TemporaryDirectory() as tmp:
+            copy = Path(tmp) / "study"
+            shutil.copytree(ROOT / self.folder, copy, ignore=shutil.ignore_patterns("plots"))
+            write_report(load_plan(self.plan), copy)
+            return {p.relative_to(copy).as_posix(): p.read_text() for p in _report_files(copy)}
+
+    def differs(self) -> dict[str, str]:
+        """The report's files whose committed text is not what the records give."""
+        here = ROOT / self.folder
+        return {k: v for k, v in self.expected().items()
+                if not (here / k).is_file() or (here / k).read_text() != v}
+
+
+def _report_files(folder: Path) -> list[Path]:
+    return sorted([*folder.glob("claims.*"), *folder.glob("tables/*.md"), *folder.glob("tables/*.csv")])
+
+
+STUDIES: tuple[StudyReport, ...] = (
+    StudyReport("study_v5", "docs/learning/study_v5", "learning_v5"),
+    StudyReport("study_v5_grid", "docs/learning/study_v5_grid", "learning_v5_grid"),
+    StudyReport("study_v5_bottleneck", "docs/learning/study_v5_bottleneck", "learning_v5_bottleneck"),
+)
+
+
 def provenance(t: Table) -> str:
     """The line a table opens with: its records, their command and date, and this command."""
     files = ", ".join(f"`{r}`" for r in t.records)
@@ -129,15 +171,16 @@ def updated(t: Table, text: str) -> str:
     return pattern.sub(lambda _: new, text, count=1)
 
 
-def stale(tables: tuple[Table, ...] = TABLES) -> list[str]:
-    """Names of the tables whose page differs from what :func:`updated` writes."""
+def stale(tables: tuple[Table, ...] = TABLES, studies: tuple[StudyReport, ...] = STUDIES) -> list[str]:
+    """Names of the tables whose page differs from what :func:`updated` writes, and of the studies
+    whose report differs from what their records give."""
     out = []
     for t in tables:
         path = ROOT / t.page
         text = path.read_text() if path.is_file() else ""
         if updated(t, text) != text:
             out.append(t.name)
-    return out
+    return out + [st.name for st in studies if st.differs()]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,20 +189,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true", help="list the tables and exit")
     ap.add_argument("--only", nargs="+", metavar="NAME", help="these tables only")
     args = ap.parse_args(argv)
-    names = {t.name for t in TABLES}
+    names = {t.name for t in TABLES} | {st.name for st in STUDIES}
     unknown = sorted(set(args.only or ()) - names)
     if unknown:
         ap.error(f"unknown table(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
     tables = tuple(t for t in TABLES if not args.only or t.name in args.only)
+    studies = tuple(st for st in STUDIES if not args.only or st.name in args.only)
     if args.list:
         for t in tables:
             print(f"{t.name}: {t.page} <- {', '.join(t.records)} ({t.run}; {t.date})")
+        for st in studies:
+            print(f"{st.name}: {st.folder}/claims.md, tables/ <- its records (pz-study --plan {st.plan} --report)")
         return 0
     if args.check:
-        bad = stale(tables)
+        bad = stale(tables, studies)
+        where = {**{t.name: t.page for t in tables}, **{st.name: st.folder for st in studies}}
         for name in bad:
-            print(f"out of date: {name} ({next(t.page for t in tables if t.name == name)}); "
-                  "run python benchmarks/report.py")
+            print(f"out of date: {name} ({where[name]}); run python benchmarks/report.py")
         return 1 if bad else 0
     for t in tables:
         path = ROOT / t.page
@@ -170,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {t.name} -> {t.page}")
         else:
             print(f"unchanged {t.name} ({t.page})")
+    for st in studies:
+        changed = st.differs()
+        for rel, text in changed.items():
+            (ROOT / st.folder / rel).write_text(text)
+        print(f"wrote {st.name} -> {st.folder} ({len(changed)} files)" if changed else f"unchanged {st.name}")
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 
@@ -13,8 +14,8 @@ import report  # noqa: E402
 
 
 def test_every_page_is_what_the_records_give():
-    """A rerun that changed records (or a hand edit of a table) without ``python benchmarks/report.py``
-    fails here, naming the table."""
+    """A rerun that changed records (or a hand edit of a table, or of a study's claims and tables)
+    without ``python benchmarks/report.py`` fails here, naming the table or study."""
     assert report.stale() == []
 
 
@@ -22,6 +23,18 @@ def test_every_table_names_committed_records():
     for t in report.TABLES:
         for rec in t.records:
             assert (ROOT / rec).exists(), f"{t.name}: {rec} is not in the repository"
+    for st in report.STUDIES:
+        assert (ROOT / st.folder / "study.json").is_file(), f"{st.name}: {st.folder} holds no pz-study output"
+
+
+def test_a_hand_edit_of_a_study_claim_is_caught(tmp_path, monkeypatch):
+    study = report.STUDIES[0]
+    copy = tmp_path / "repo"
+    shutil.copytree(ROOT / study.folder, copy / study.folder)
+    claims = copy / study.folder / "claims.md"
+    claims.write_text(claims.read_text().replace("held", "HELD", 1))
+    monkeypatch.setattr(report, "ROOT", copy)
+    assert list(study.differs()) == ["claims.md"]
 
 
 def _table(text: str) -> report.Table:

@@ -58,6 +58,16 @@ class Report:
         return float(np.mean(means)) if means else math.nan
 
 
+def _shown(path: str | Path) -> str:
+    """A plan's path as the tables show it: from the repository root when it lies inside one (so a
+    report reads the same in every checkout), else as given."""
+    path = Path(path).resolve()
+    for parent in path.parents:
+        if (parent / "pyproject.toml").is_file() and (parent / "configs").is_dir():
+            return path.relative_to(parent).as_posix()
+    return str(path)
+
+
 def _f(x: float, digits: int = 4) -> str:
     if x is None or not math.isfinite(x):
         return "-"
@@ -393,7 +403,7 @@ def write_report(plan: Plan, out: Path) -> str:
     for t in tables:
         t.write(folder)
     systems = ", ".join(rep.systems) or "none yet"
-    index = [f"# Study tables: {plan.name}", "", f"Plan: `{plan.path}`. Systems: {systems}.", ""]
+    index = [f"# Study tables: {plan.name}", "", f"Plan: `{_shown(plan.path)}`. Systems: {systems}.", ""]
     index += [t.markdown() for t in tables]
     atomic_write(folder / "all_tables.md", "\n".join(index))
     claims = claims_table(rep)
