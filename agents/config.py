@@ -46,8 +46,9 @@ advantages say otherwise:
   On one team reward every agent's value estimates the same team return, so the per-agent
   advantages have the team's expectation: they differ by each baseline's error and by the per-agent
   clipping, not by a counterfactual credit. Evaluation and export are unchanged (only the critic and
-  the loss differ). Issue 26 (item 2): the comparison with the joint advantage on validation seeds,
-  ``pz-study --plan credit_v5``, is pending.
+  the loss differ). Issue 26 (item 2): compared with the joint advantage on validation seeds
+  (``pz-study --plan credit_v5``, 2026-12-22, ``docs/training.md``) it did not beat it - without the
+  team spread neither credit form learns on merge_1 or figure_eight_1 - so "joint" stays the default.
 * **Separate actor and critic** (their networks share no parameters): one Adam with a group each
   (actor ``lr``, ``critic_lr`` 1e-3, eps 1e-5), gradients clipped per network at ``max_grad_norm``
   15 / ``critic_max_grad_norm`` 10, so that only outliers are clipped (pre-clip norms are logged;

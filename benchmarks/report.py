@@ -136,6 +136,7 @@ STUDIES: tuple[StudyReport, ...] = (
     StudyReport("study_v5", "docs/learning/study_v5", "learning_v5"),
     StudyReport("study_v5_grid", "docs/learning/study_v5_grid", "learning_v5_grid"),
     StudyReport("study_v5_bottleneck", "docs/learning/study_v5_bottleneck", "learning_v5_bottleneck"),
+    StudyReport("credit_v5", "docs/learning/credit_v5", "credit_v5"),
 )
 
 
