@@ -178,7 +178,12 @@ class Trainer:
         if self.ray is not None:
             collector = self._ray_collector(make, kwargs)
         elif self.workers > 1:
-            collector = Collector(make, self.actor, num_collectors=self.workers, sync=True, **kwargs)
+            # workers read the weights in place (TorchRL 0.15's default, chosen explicitly: it warns on
+            # every run otherwise); the collector is synchronous, so they never read mid-update
+            from torchrl.weight_update import SharedMemWeightSyncScheme
+
+            collector = Collector(make, self.actor, num_collectors=self.workers, sync=True,
+                                  weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=False)}, **kwargs)
         else:
             collector = Collector(make(), self.actor, **kwargs)
         collector.set_seed(self.seed + batches_done)
