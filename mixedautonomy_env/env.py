@@ -450,7 +450,7 @@ class MixedAutonomyEnv(ParallelEnv):
         return states, programs
 
     def arrival_curves(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The episode's and its fault-free twin's cumulative regular arrivals by env step, so far:
+        """The fault-free twin's and the episode's cumulative regular arrivals by env step, so far:
         ``(twin, episode)`` int arrays of one length (vehicles; surge vehicles left out), whose gap
         ``fault_delay_vh`` sums (``metrics.open_delay``). None on a closed network or without a twin."""
         return self._metrics.arrival_curves()
