@@ -12,7 +12,8 @@ from agents import ALGOS
 
 RUN_FILES = ("log.csv", "config.json", "checkpoints")  # what marks a folder as a pz-train run
 # what a run writes, removed by --overwrite (nothing else in the folder is touched)
-RUN_OUTPUTS = (*RUN_FILES, "validation.json", "curves.png", "eval.jsonl", "policy.pt2", "render.gif", "render.mp4")
+RUN_OUTPUTS = (*RUN_FILES, "imitation.json", "validation.json", "curves.png", "eval.jsonl", "policy.pt2",
+               "render.gif", "render.mp4")
 
 
 def parse_train_args(argv: list[str] | None) -> argparse.Namespace:

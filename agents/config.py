@@ -105,6 +105,12 @@ advantages say otherwise:
   H is about the time an action's effect takes to play out, capped for variance: a figure-eight
   window is ~14 s; on the grid a light decision plays out over one green (38 s) and its yellow.
 
+* **Imitation start** (``imitation_episodes``, default 0 = off; :mod:`agents.imitation`): the actor
+  is first fit to the family's expert (behaviour cloning on the expert's decisions inside recovery
+  windows of the first ``imitation_episodes`` seeds of the run's pool), then PPO goes on from there.
+  For recoveries that need a held sequence of actions, which per-step exploration does not find: the
+  bottleneck's ramp meter (its per-family default).
+
 **Per-family defaults** (``configs/train/families/<family>.toml``, :func:`family_defaults`): what the
 probes found to learn on a family - on the figure eight and the merge a team spread and a decision
 interval (``hold``), on the figure eight a training crash weight of 1 and a 5-s horizon - and each
@@ -193,6 +199,12 @@ class TrainConfig:
     # training episodes cycle through this many seeds (from 100000 + 1000 x run seed, disjoint from every
     # evaluation seed) so each seed's fault-free twin is computed once; 0 = a fresh seed every episode
     seed_pool: int = 64
+    # an imitation start (agents.imitation): before PPO the actor is fit to the family's expert on this
+    # many training episodes (the run's first training seeds, those the pool starts with; 0 = off, PPO
+    # starts from nominal), for imitation_epochs passes at imitation_lr (Adam)
+    imitation_episodes: int = 0
+    imitation_epochs: int = 30
+    imitation_lr: float = 1e-3
     checkpoint_every: int = 5  # batches between checkpoints
     eval_episodes: int = 5  # final evaluation episodes
     curve_every: int = 0  # batches between validation evaluations for the learning curves (0: none)
@@ -263,6 +275,9 @@ def load_train_config(algo: str, path: str | Path | None = None, overrides: dict
         raise ConfigError(f"crash_weight must be >= 0 (a cost) or left out for the family's, got {cfg.crash_weight}")
     if not 0 < cfg.value_norm_decay <= 1 or cfg.init_spread <= 0 or not 0 < cfg.init_follow < 1:
         raise ConfigError("value_norm_decay must be in (0, 1], init_spread > 0 and init_follow in (0, 1)")
+    if cfg.imitation_episodes < 0 or cfg.imitation_epochs <= 0 or cfg.imitation_lr <= 0:
+        raise ConfigError("need imitation_episodes >= 0 (0 = no imitation start), imitation_epochs > 0 and "
+                          f"imitation_lr > 0, got {cfg.imitation_episodes}, {cfg.imitation_epochs}, {cfg.imitation_lr}")
     if cfg.team_spread < 0:
         raise ConfigError(f"team_spread must be >= 0 (m/s^2; 0 = off), got {cfg.team_spread}")
     if cfg.advantage == "per_agent" and cfg.team_spread > 0:

@@ -132,7 +132,8 @@ class Trainer:
         self.device = resolve_device(device)
         self.scenario = ma.load_scenario(scenario)
         self.overrides = training_overrides(cfg)
-        self.seeds = tuple(range(100_000 + 1000 * seed, 100_000 + 1000 * seed + cfg.seed_pool))
+        self.first_seed = 100_000 + 1000 * seed  # training seeds: disjoint from validation and evaluation
+        self.seeds = tuple(range(self.first_seed, self.first_seed + cfg.seed_pool))
         probe = make_env(scenario, self.overrides, hold=cfg.hold)
         self.groups = tuple(probe.group_map)
         probe.close()
@@ -220,6 +221,8 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "checkpoints").mkdir(exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(self._resolved(), indent=2))
+        if batch_no == 0 and self.cfg.imitation_episodes > 0:
+            self.imitation_start()
         log = _Log(self.out, keep_batches=batch_no)
         bar = _progress(self.cfg.frames, self.quiet)
         bar.update(self.frames)
@@ -260,6 +263,22 @@ class Trainer:
         self.save(final)
         self.save(last)
         return final
+
+    def imitation_start(self) -> dict[str, float]:
+        """Fit the actor to the family's expert before the first batch (:mod:`agents.imitation`) on
+        the first ``imitation_episodes`` training seeds; the fit goes to ``imitation.json``."""
+        from agents.imitation import imitate, record_expert
+        from agents.policy import actor_network
+
+        start = time.perf_counter()
+        seeds = range(self.first_seed, self.first_seed + self.cfg.imitation_episodes)
+        demos = record_expert(self.scenario.id, self.overrides, seeds, hold=self.cfg.hold)
+        recorded = time.perf_counter() - start
+        stats = imitate(actor_network(self.actor), demos, self.bounds[1], self.cfg.imitation_epochs,
+                        self.cfg.imitation_lr, self.cfg.minibatch, self.seed)
+        stats = {**stats, "record_s": recorded, "seeds": [seeds.start, seeds.stop - 1]}
+        (self.out / "imitation.json").write_text(json.dumps(stats, indent=2))
+        return stats
 
     def resume(self) -> int:
         """Load ``checkpoints/last.pt`` (weights, optimiser with its adapted learning rate, value
