@@ -12,7 +12,10 @@ actor to them; PPO then starts from that policy instead of from nominal.
 
 The fit (:func:`imitate`) is supervised:
 
-* lights: cross-entropy of the light head's logits against the expert's action, over present lights;
+* lights: cross-entropy of the light head's logits against the expert's action, over present lights,
+  class-balanced (each action the expert took weighs as much in total as any other: the meter's
+  expert ends a green on 0.2% of its decisions, which an unweighted fit never learned to do - 99.7%
+  accurate and the meter never closed);
 * CAVs: the squared error of the deterministic residual (tanh of the location times the half range,
   m/s^2) against the expert's, over present CAVs, divided by the half range squared.
 
@@ -107,7 +110,10 @@ def imitation_loss(actor: RecoveryActor, cav: torch.Tensor, tl: torch.Tensor, ac
     stats = {"light_accuracy": float("nan"), "cav_rmse": float("nan")}
     lights = presence("tl", tl)
     if tl.shape[1] and lights.any():
-        loss = loss + nn.functional.cross_entropy(logits[lights], light[lights])
+        target = light[lights]
+        counts = torch.bincount(target, minlength=logits.shape[-1]).to(logits.dtype)
+        weight = counts.sum() / (counts.clamp(min=1) * (counts > 0).sum())  # balanced: each class seen weighs alike
+        loss = loss + nn.functional.cross_entropy(logits[lights], target, weight=weight)
         stats["light_accuracy"] = float((logits[lights].detach().argmax(-1) == light[lights]).float().mean())
     cavs = presence("cav", cav)
     if cav.shape[1] and cavs.any():
