@@ -285,6 +285,9 @@ def test_a_plain_pz_train_uses_its_familys_defaults(tmp_path):
     assert (bare.hold, bare.team_spread, bare.crash_weight) == (1, 0.0, None)
     merge = train_config_of(parse_args(["--algo", "ppo", "--scenario", "merge_unseen"]))
     assert merge.hold == family_defaults("merge")["hold"] and merge.horizon_s.figure_eight == 20.0
+    neck = train_config_of(parse_args(["--algo", "ppo-attn", "--scenario", "bottleneck_unseen"]))
+    assert neck.imitation_episodes == family_defaults("bottleneck")["imitation_episodes"] > 0  # the meter's start
+    assert bare.imitation_episodes == 0
 
 
 def test_a_held_policy_trains_evaluates_and_exports_with_its_hold(tmp_path, tiny_config):
