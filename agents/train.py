@@ -9,8 +9,10 @@ its act-only-on-faults gate; GAE runs over whole trajectories; the critic is fit
 the actor (``ClipPPOLoss`` without a critic, per-head entropy, KL early stopping) only on the steps
 under recovery control; ``advantage = "per_agent"`` gives each agent its own value, advantage and
 ratio instead (:mod:`agents.advantages`). The policy starts at nominal (``agents.config`` lists
-every choice). Each batch's row in ``log.csv`` has the approximate KL, clip fraction, entropy per head and agent,
-explained variance, controlled share, the actor's learning rate and the pre-clip gradient norms.
+every choice), or with ``imitation_episodes`` from a fit to the family's expert
+(:mod:`agents.imitation`, written to ``imitation.json``). Each batch's row in ``log.csv`` has the
+approximate KL, clip fraction, entropy per head and agent, explained variance, controlled share,
+the actor's learning rate and the pre-clip gradient norms.
 The run folder gets ``config.json`` (the resolved configs, gamma and lambda included), ``log.csv``
 (TensorBoard events too when installed), ``checkpoints/`` (written atomically, so a crash leaves
 the last one usable), ``policy.pt2`` (``torch.export``), ``curves.png`` (the logged quantities
