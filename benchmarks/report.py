@@ -94,6 +94,10 @@ TABLES: tuple[Table, ...] = (
     Table("learning_v5_bottleneck", "docs/learning/study_v5.md", ("docs/learning/study_v5_bottleneck",),
           "pz-study --plan learning_v5_bottleneck --workers 2", "2026-12-22",
           _learning("learning_v5_bottleneck", "docs/learning/study_v5_bottleneck")),
+    Table("learning_v5_bottleneck_imitation", "docs/learning/study_v5.md",
+          ("docs/learning/study_v5_bottleneck_imitation",),
+          "pz-study --plan learning_v5_bottleneck_imitation --workers 2", "2026-12-22",
+          _learning("learning_v5_bottleneck_imitation", "docs/learning/study_v5_bottleneck_imitation")),
     Table("board_dev", "docs/results.md", ("leaderboard/records",), BOARD_RUN.replace("SPLIT", "dev"), "2026-12-22",
           _board("dev")),
     Table("board_unseen", "docs/results.md", ("leaderboard/records",), BOARD_RUN.replace("SPLIT", "unseen"),
@@ -136,6 +140,8 @@ STUDIES: tuple[StudyReport, ...] = (
     StudyReport("study_v5", "docs/learning/study_v5", "learning_v5"),
     StudyReport("study_v5_grid", "docs/learning/study_v5_grid", "learning_v5_grid"),
     StudyReport("study_v5_bottleneck", "docs/learning/study_v5_bottleneck", "learning_v5_bottleneck"),
+    StudyReport("study_v5_bottleneck_imitation", "docs/learning/study_v5_bottleneck_imitation",
+                "learning_v5_bottleneck_imitation"),
     StudyReport("credit_v5", "docs/learning/credit_v5", "credit_v5"),
 )
 
