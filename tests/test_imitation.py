@@ -72,3 +72,12 @@ def test_the_trainer_fits_the_actor_before_its_first_batch(tmp_path):
 def test_bad_imitation_settings_are_refused(bad):
     with pytest.raises(ConfigError, match="imitation"):
         load_train_config("ppo", overrides=bad)
+
+
+def test_a_held_policy_imitates_one_decision_per_hold():
+    """With ``hold`` (the merge's default decision interval) the expert decides once per held
+    decision, as training asks the policy: about a fifth as many decisions as at every step."""
+    cfg = load_train_config("ppo-attn", family="merge")
+    every = record_expert("merge_1", training_overrides(cfg), [100_000], hold=1)
+    held = record_expert("merge_1", training_overrides(cfg), [100_000], hold=cfg.hold)
+    assert cfg.hold == 5 and len(every) / 6 < len(held) < len(every) / 4
