@@ -109,14 +109,16 @@ advantages say otherwise:
   is first fit to the family's expert (behaviour cloning on the expert's decisions inside recovery
   windows of the first ``imitation_episodes`` seeds of the run's pool), then PPO goes on from there.
   For recoveries that need a held sequence of actions, which per-step exploration does not find: the
-  bottleneck's ramp meter (its per-family default).
+  bottleneck's ramp meter; on the figure eight it also ends nearer the expert (both per-family
+  defaults, ``docs/learning/probes_2026-12-22``).
 
 **Per-family defaults** (``configs/train/families/<family>.toml``, :func:`family_defaults`): what the
 probes found to learn on a family - on the figure eight and the merge a team spread and a decision
-interval (``hold``), on the figure eight a training crash weight of 1 and a 5-s horizon - and each
-family's budget (``frames``). ``pz-train --scenario S`` applies S's family's file over the algo's, so a
-plain run uses them; ``--config`` and ``--frames`` override them and ``--no-family-defaults`` drops
-them (Table 2's protocol: ``pz-study --plan paper``).
+interval (``hold``), on the figure eight a training crash weight of 1 and a 5-s horizon, on the
+figure eight and the bottleneck an imitation start - and each family's budget (``frames``).
+``pz-train --scenario S`` applies S's family's file over the algo's, so a plain run uses them;
+``--config`` and ``--frames`` override them and ``--no-family-defaults`` drops them (Table 2's
+protocol: ``pz-study --plan paper``).
 """
 
 from __future__ import annotations

@@ -36,6 +36,7 @@ from torch import nn
 
 import mixedautonomy_env as ma
 from agents.models import FEATURES, RecoveryActor, presence
+from mixedautonomy_env.config import ConfigError
 from mixedautonomy_env.experts import expert_for
 from mixedautonomy_env.wrappers import ActionHold
 
@@ -62,13 +63,14 @@ def record_expert(scenario: str, overrides: dict, seeds: Iterable[int], hold: in
     """Run the expert of ``scenario``'s family on one episode per seed (env ``overrides``, e.g. the
     trainer's :func:`agents.train.training_overrides`) and record every decision it makes while a
     recovery window is open - the steps whose actions the env's gate applies. With ``hold`` > 1 one
-    decision per ``hold`` env steps, as training holds it (:class:`ActionHold`)."""
+    decision per ``hold`` env steps, as training holds it (:class:`ActionHold`). No window in any
+    episode is a :class:`ConfigError` saying so."""
     env = ma.parallel_env(scenario, **overrides)
     expert = expert_for(env)
     n_cav = sum(a.startswith("cav") for a in env.possible_agents)
     n_tl = len(env.possible_agents) - n_cav
     stepper = ActionHold(env, hold) if hold > 1 else env
-    rows: list[tuple[torch.Tensor, torch.Tensor, np.ndarray, np.ndarray]] = []
+    rows: list[tuple[np.ndarray, ...]] = []
     episodes = 0
     try:
         for seed in seeds:
@@ -83,8 +85,8 @@ def record_expert(scenario: str, overrides: dict, seeds: Iterable[int], hold: in
     finally:
         env.close()
     if not rows:
-        raise ValueError(f"{scenario}: the expert made no decision in {episodes} episodes (no recovery window "
-                         "opened); raise imitation_episodes or train without the imitation start")
+        raise ConfigError(f"{scenario}: the expert made no decision in {episodes} episodes (no recovery window "
+                          "opened); raise imitation_episodes, or set it to 0 to train without the imitation start")
     cav, tl, accel, light = (torch.from_numpy(np.stack(x)) for x in zip(*rows))
     return Demonstrations(cav.float(), tl.float(), accel, light, episodes)
 
