@@ -81,3 +81,8 @@ def test_a_held_policy_imitates_one_decision_per_hold():
     every = record_expert("merge_1", training_overrides(cfg), [100_000], hold=1)
     held = record_expert("merge_1", training_overrides(cfg), [100_000], hold=cfg.hold)
     assert cfg.hold == 5 and len(every) / 6 < len(held) < len(every) / 4
+
+
+def test_no_recovery_window_to_imitate_is_a_clear_error():
+    with pytest.raises(ConfigError, match="no recovery window"):
+        record_expert("figure_eight_1", {"faults": []}, [100_000])
