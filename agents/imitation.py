@@ -13,9 +13,9 @@ actor to them; PPO then starts from that policy instead of from nominal.
 The fit (:func:`imitate`) is supervised:
 
 * lights: cross-entropy of the light head's logits against the expert's action, over present lights,
-  class-balanced (each action the expert took weighs as much in total as any other: the meter's
-  expert ends a green on 0.2% of its decisions, which an unweighted fit never learned to do - 99.7%
-  accurate and the meter never closed);
+  class-balanced within each minibatch (each action the expert took there weighs as much in total
+  as any other: the meter's expert ends a green on 0.2% of its decisions, which an unweighted fit
+  never learned to do - 99.7% accurate and the meter never closed);
 * CAVs: the squared error of the deterministic residual (tanh of the location times the half range,
   m/s^2) against the expert's, over present CAVs, divided by the half range squared.
 
@@ -35,7 +35,8 @@ import torch
 from torch import nn
 
 import mixedautonomy_env as ma
-from agents.models import FEATURES, RecoveryActor, presence
+from agents.models import RecoveryActor, presence
+from agents.policy import observations_to_tensors
 from mixedautonomy_env.config import ConfigError
 from mixedautonomy_env.experts import expert_for
 from mixedautonomy_env.wrappers import ActionHold
@@ -92,13 +93,13 @@ def record_expert(scenario: str, overrides: dict, seeds: Iterable[int], hold: in
 
 
 def _decision(obs: dict, actions: dict, n_cav: int, n_tl: int) -> tuple[np.ndarray, ...]:
-    """One decision as arrays: CAV and light observations in agent order, the expert's residuals
-    (0 on empty slots, as the expert gives) and light actions."""
-    cav = np.stack([obs[f"cav_{i}"] for i in range(n_cav)]) if n_cav else np.zeros((0, FEATURES["cav"]), np.float32)
-    tl = np.stack([obs[f"tl_{i}"] for i in range(n_tl)]) if n_tl else np.zeros((0, FEATURES["tl"]), np.float32)
+    """One decision as arrays: CAV and light observations in agent order (the policy's own
+    :func:`~agents.policy.observations_to_tensors`, without its padding rows), the expert's
+    residuals (0 on empty slots, as the expert gives) and light actions."""
+    cav, tl = observations_to_tensors(obs, n_cav, n_tl)
     accel = np.array([float(actions[f"cav_{i}"][0]) for i in range(n_cav)], np.float32)
     light = np.array([int(actions[f"tl_{i}"]) for i in range(n_tl)], np.int64)
-    return cav, tl, accel, light
+    return cav[0, :n_cav].numpy(), tl[0, :n_tl].numpy(), accel, light
 
 
 def imitation_loss(actor: RecoveryActor, cav: torch.Tensor, tl: torch.Tensor, accel: torch.Tensor,
@@ -114,7 +115,7 @@ def imitation_loss(actor: RecoveryActor, cav: torch.Tensor, tl: torch.Tensor, ac
     if tl.shape[1] and lights.any():
         target = light[lights]
         counts = torch.bincount(target, minlength=logits.shape[-1]).to(logits.dtype)
-        weight = counts.sum() / (counts.clamp(min=1) * (counts > 0).sum())  # balanced: each class seen weighs alike
+        weight = counts.sum() / (counts.clamp(min=1) * (counts > 0).sum())  # each class in the minibatch alike
         loss = loss + nn.functional.cross_entropy(logits[lights], target, weight=weight)
         stats["light_accuracy"] = float((logits[lights].detach().argmax(-1) == light[lights]).float().mean())
     cavs = presence("cav", cav)

@@ -279,7 +279,8 @@ class Trainer:
         stats = imitate(actor_network(self.actor), demos, self.bounds[1], self.cfg.imitation_epochs,
                         self.cfg.imitation_lr, self.cfg.minibatch, self.seed)
         stats = {**stats, "record_s": recorded, "seeds": [seeds.start, seeds.stop - 1]}
-        clean = {k: None if isinstance(v, float) and np.isnan(v) else v for k, v in stats.items()}  # no agent kind
+        # a kind the scenario lacks (no CAVs, no lights) has nan stats: JSON null
+        clean = {k: None if isinstance(v, float) and np.isnan(v) else v for k, v in stats.items()}
         (self.out / "imitation.json").write_text(json.dumps(clean, indent=2))
         return stats
 
